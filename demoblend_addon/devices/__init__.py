@@ -1,0 +1,1 @@
+"""Device layer: sources, parsers and take files. Pure Python, never imports bpy."""

@@ -1,0 +1,191 @@
+"""A skeleton (names, parents, rest transforms) and its forward kinematics.
+
+The convention is Blender's pose evaluation, so that a pose computed here lands on the
+armature unchanged: for bone i with parent p,
+
+    pose_i = pose_p @ rest_rel_i @ basis_i,   rest_rel_i = rest_p^-1 @ rest_i,
+    basis_i = Translation(location_i) @ Rotation(rotation_quaternion_i)
+
+where `rest_i` is the armature-space rest matrix (`Bone.matrix_local`) and `pose_i` the
+armature-space pose matrix (`PoseBone.matrix`). Bone scale is taken as 1: the rigs we drive
+are rigid, and keeping scale out lets every transform stay a (position, quaternion) pair.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import quat
+from .errors import SolverError
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """Joint hierarchy with rest offsets, topologically ordered (a parent before its children).
+
+    `rest_translations[i]` / `rest_rotations[i]` place joint i's rest frame in its parent's
+    rest frame (for a root joint: in armature space).
+    """
+
+    names: tuple
+    parents: np.ndarray
+    rest_translations: np.ndarray
+    rest_rotations: np.ndarray
+    _index: dict = field(init=False, repr=False, compare=False)
+    _chains: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        names = tuple(str(n) for n in self.names)
+        parents = np.asarray(self.parents, dtype=np.int64)
+        t = np.asarray(self.rest_translations, dtype=float)
+        r = quat.normalize(np.asarray(self.rest_rotations, dtype=float))
+        n = len(names)
+        if parents.shape != (n,) or t.shape != (n, 3) or r.shape != (n, 4):
+            raise SolverError(
+                f"skeleton arrays disagree: {n} names, parents {parents.shape}, "
+                f"translations {t.shape}, rotations {r.shape}")
+        if len(set(names)) != n:
+            dup = sorted({x for x in names if names.count(x) > 1})
+            raise SolverError(f"skeleton has duplicate joint names: {', '.join(dup)}")
+        for i, p in enumerate(parents):
+            if p >= i or p < -1:
+                raise SolverError(
+                    f"joint '{names[i]}' has parent index {p}; parents must come before "
+                    f"their children (-1 for a root)")
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "parents", parents)
+        object.__setattr__(self, "rest_translations", t)
+        object.__setattr__(self, "rest_rotations", r)
+        object.__setattr__(self, "_index", {name: i for i, name in enumerate(names)})
+        object.__setattr__(self, "_chains", {})
+
+    # -- construction ---------------------------------------------------------------
+
+    @classmethod
+    def from_rest_matrices(cls, names, parents, rest_matrices):
+        """Build from armature-space rest matrices (J, 4, 4), e.g. Blender `Bone.matrix_local`."""
+        m = np.asarray(rest_matrices, dtype=float)
+        parents = np.asarray(parents, dtype=np.int64)
+        rel = m.copy()
+        has_parent = parents >= 0
+        if np.any(has_parent):
+            pm = m[parents[has_parent]]
+            rel[has_parent] = np.linalg.inv(pm) @ m[has_parent]
+        return cls(names, parents, rel[:, :3, 3], quat.from_matrix(rel[:, :3, :3]))
+
+    # -- lookup ----------------------------------------------------------------------
+
+    @property
+    def n_joints(self):
+        return len(self.names)
+
+    def index(self, name):
+        """Joint index of `name`; a SolverError naming the joint when it is not here."""
+        if isinstance(name, (int, np.integer)):
+            if not 0 <= int(name) < self.n_joints:
+                raise SolverError(f"joint index {name} is outside this {self.n_joints}-joint skeleton")
+            return int(name)
+        try:
+            return self._index[name]
+        except KeyError:
+            raise SolverError(f"joint '{name}' is not in the skeleton") from None
+
+    def chain(self, effector):
+        """Indices from the root down to `effector` (inclusive), cached."""
+        i = self.index(effector)
+        c = self._chains.get(i)
+        if c is None:
+            path = []
+            j = i
+            while j >= 0:
+                path.append(j)
+                j = int(self.parents[j])
+            c = np.array(path[::-1], dtype=np.int64)
+            self._chains[i] = c
+        return c
+
+    def same_structure(self, other, atol=1e-6):
+        """True when `other` has the same joints, hierarchy and rest pose."""
+        return (
+            self.names == other.names
+            and np.array_equal(self.parents, other.parents)
+            and np.allclose(self.rest_translations, other.rest_translations, atol=atol)
+            and np.allclose(np.abs(np.sum(self.rest_rotations * other.rest_rotations, axis=-1)), 1.0, atol=atol)
+        )
+
+    @property
+    def rest_matrices(self):
+        """Armature-space rest matrices (J, 4, 4)."""
+        pos, rot = self.fk(np.tile(quat.IDENTITY, (self.n_joints, 1)))
+        return compose_matrices(pos, rot)
+
+    def rest_pose(self):
+        """Identity local rotations (J, 4): the rest pose."""
+        return np.tile(quat.IDENTITY, (self.n_joints, 1))
+
+    # -- forward kinematics ----------------------------------------------------------
+
+    def fk(self, rotations, translations=None, joints=None):
+        """Armature-space positions (..., J, 3) and rotations (..., J, 4) of a pose or batch.
+
+        rotations: local pose rotations (..., J, 4), Blender `rotation_quaternion`.
+        translations: local pose translations (..., J, 3), Blender `location`; None = zero.
+        joints: optional sorted index array; only those joints (and they must include every
+        ancestor of each) are evaluated, the others stay NaN. Use `chain()` for an effector.
+        """
+        rotations = np.asarray(rotations, dtype=float)
+        lead = rotations.shape[:-2]
+        n = self.n_joints
+        pos = np.full(lead + (n, 3), np.nan)
+        rot = np.full(lead + (n, 4), np.nan)
+        local_rot = quat.multiply(self.rest_rotations, quat.normalize(rotations))
+        if translations is not None:
+            translations = np.asarray(translations, dtype=float)
+            # location is expressed in the bone's rest frame, after the rest offset
+            local_pos = self.rest_translations + quat.rotate(self.rest_rotations, translations)
+        else:
+            local_pos = np.broadcast_to(self.rest_translations, lead + (n, 3))
+        order = range(n) if joints is None else joints
+        parents = self.parents
+        for i in order:
+            p = parents[i]
+            if p < 0:
+                pos[..., i, :] = local_pos[..., i, :]
+                rot[..., i, :] = local_rot[..., i, :]
+            else:
+                pr = rot[..., p, :]
+                pos[..., i, :] = pos[..., p, :] + quat.rotate(pr, local_pos[..., i, :])
+                rot[..., i, :] = quat.multiply(pr, local_rot[..., i, :])
+        return pos, rot
+
+    def fk_effector(self, rotations, effector, translations=None):
+        """Position (..., 3) and rotation (..., 4) of one joint, evaluating only its chain."""
+        rotations = np.asarray(rotations, dtype=float)
+        c = self.chain(effector)
+        rest_t = self.rest_translations[c]
+        rest_r = self.rest_rotations[c]
+        local_rot = quat.multiply(rest_r, quat.normalize(rotations[..., c, :]))
+        if translations is not None:
+            local_pos = rest_t + quat.rotate(rest_r, np.asarray(translations, dtype=float)[..., c, :])
+        else:
+            local_pos = np.broadcast_to(rest_t, rotations.shape[:-2] + rest_t.shape)
+        pos = local_pos[..., 0, :]
+        rot = local_rot[..., 0, :]
+        for k in range(1, len(c)):
+            pos = pos + quat.rotate(rot, local_pos[..., k, :])
+            rot = quat.multiply(rot, local_rot[..., k, :])
+        return pos, rot
+
+    def fk_matrices(self, rotations, translations=None):
+        """Armature-space pose matrices (..., J, 4, 4), Blender `PoseBone.matrix`."""
+        return compose_matrices(*self.fk(rotations, translations))
+
+
+def compose_matrices(positions, rotations):
+    """(..., 3) positions and (..., 4) rotations to (..., 4, 4) rigid transforms."""
+    positions = np.asarray(positions, dtype=float)
+    m = np.zeros(positions.shape[:-1] + (4, 4))
+    m[..., :3, :3] = quat.to_matrix(rotations)
+    m[..., :3, 3] = positions
+    m[..., 3, 3] = 1.0
+    return m
