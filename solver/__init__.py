@@ -6,7 +6,7 @@ package `solver` and as a sub-package of the installed extension.
 """
 
 from .errors import SolverError
-from .skeleton import Skeleton, compose_matrices
+from .skeleton import Skeleton, bone_rest_matrix, compose_matrices, skeleton_from_bone_table
 from . import quat
 
-__all__ = ["SolverError", "Skeleton", "compose_matrices", "quat"]
+__all__ = ["SolverError", "Skeleton", "bone_rest_matrix", "compose_matrices", "quat", "skeleton_from_bone_table"]

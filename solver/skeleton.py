@@ -189,3 +189,43 @@ def compose_matrices(positions, rotations):
     m[..., :3, 3] = positions
     m[..., 3, 3] = 1.0
     return m
+
+
+def bone_rest_matrix(head, tail, roll):
+    """Armature-space rest matrix (4, 4) of a bone from its head, tail and roll.
+
+    This is Blender's `vec_roll_to_mat3_normalized` (BKE_armature), including its special
+    case for bones pointing down -Y, so a skeleton built from an edit-bone table equals the
+    `Bone.matrix_local` Blender computes for the same table.
+    """
+    head = np.asarray(head, dtype=float)
+    nor = np.asarray(tail, dtype=float) - head
+    length = np.linalg.norm(nor)
+    if length < 1e-9:
+        raise SolverError(f"bone with head {tuple(head)} has zero length")
+    x, y, z = nor / length
+    safe_threshold = 6.1e-3
+    critical_threshold_sq = 2.5e-4 ** 2
+    theta = 1.0 + y
+    theta_alt = x * x + z * z
+    if theta > safe_threshold or theta_alt > critical_threshold_sq:
+        if theta <= safe_threshold:
+            theta = theta_alt * 0.5 + theta_alt * theta_alt * 0.125
+        b = np.array([
+            [1.0 - x * x / theta, x, -x * z / theta],
+            [-x, y, -z],
+            [-x * z / theta, z, 1.0 - z * z / theta],
+        ])
+    else:
+        b = np.diag([-1.0, -1.0, 1.0])
+    roll_matrix = quat.to_matrix(quat.from_axis_angle(np.array([x, y, z]), roll))
+    m = np.eye(4)
+    m[:3, :3] = roll_matrix @ b
+    m[:3, 3] = head
+    return m
+
+
+def skeleton_from_bone_table(names, parents, heads, tails, rolls):
+    """A Skeleton from an edit-bone table (Blender's head / tail / roll per bone)."""
+    mats = np.array([bone_rest_matrix(h, t, r) for h, t, r in zip(heads, tails, rolls)])
+    return Skeleton.from_rest_matrices(names, parents, mats)

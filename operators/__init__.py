@@ -1,0 +1,15 @@
+"""DemoBlend's operators (bpy.types.Operator classes only): thin, they validate, call the core, report."""
+
+from . import rig
+
+_modules = (rig,)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -1,0 +1,15 @@
+"""DemoBlend's UI: the "DemoBlend" sidebar tab of the 3D viewport and menu entries."""
+
+from . import main, menus
+
+_modules = (main, menus)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -1,0 +1,37 @@
+"""The "DemoBlend" sidebar tab: the character, devices and clusters at a glance."""
+
+import bpy
+
+from ..demoblend_addon import version
+
+
+class DEMOBLEND_PT_main(bpy.types.Panel):
+    bl_idname = "DEMOBLEND_PT_main"
+    bl_label = "DemoBlend"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "DemoBlend"
+
+    def draw_header(self, _context):
+        self.layout.label(text=version.version_string())
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.demoblend
+        layout.prop(settings, "armature")
+        if settings.armature is None:
+            layout.operator("demoblend.sample_rig_add", text="Add Sample Humanoid", icon="OUTLINER_OB_ARMATURE")
+        else:
+            layout.label(text=f"{len(settings.armature.data.bones)} bones", icon="BONE_DATA")
+
+        box = layout.box()
+        box.label(text="Devices", icon="CON_CAMERASOLVER")
+        box.label(text="No sources connected")
+
+        box = layout.box()
+        box.label(text="Clusters", icon="ACTION")
+        box.label(text="No clusters yet")
+
+
+classes = (DEMOBLEND_PT_main,)
+register, unregister = bpy.utils.register_classes_factory(classes)

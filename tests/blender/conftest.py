@@ -1,0 +1,81 @@
+"""The Blender test harness: DemoBlend installed the way Blender loads it.
+
+Once per session: user resources in a temporary folder (no real configuration is touched),
+factory settings, a throwaway user extension repository holding this source tree as
+`demoblend`, and the extension enabled as `bl_ext.<repo>.demoblend`. Before every test:
+`read_homefile(use_empty=True)`, which keeps the extension enabled.
+"""
+
+import os
+import pathlib
+import shutil
+import sys
+import tempfile
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+REPO_MODULE = "demoblend_test"
+PACKAGE = f"bl_ext.{REPO_MODULE}.demoblend"
+
+# Blender reads this when bpy is first imported, so it must be set before that import.
+_USER_RESOURCES = tempfile.mkdtemp(prefix="demoblend-user-")
+os.environ["BLENDER_USER_RESOURCES"] = _USER_RESOURCES
+
+import bpy  # noqa: E402
+import addon_utils  # noqa: E402
+
+
+def _raise(exc):
+    raise exc
+
+
+def _install_extension():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    repo_dir = pathlib.Path(tempfile.mkdtemp(prefix="demoblend-repo-"))
+    (repo_dir / "demoblend").symlink_to(ROOT, target_is_directory=True)
+    bpy.context.preferences.extensions.repos.new(
+        name="DemoBlend Test", module=REPO_MODULE, custom_directory=str(repo_dir), source="USER")
+    addon_utils.enable(PACKAGE, default_set=True, handle_error=_raise)
+    return repo_dir
+
+
+@pytest.fixture(scope="session")
+def extension():
+    """The enabled extension's package module (`bl_ext.demoblend_test.demoblend`)."""
+    repo_dir = _install_extension()
+    yield sys.modules[PACKAGE]
+    addon_utils.disable(PACKAGE, default_set=True)
+    shutil.rmtree(repo_dir, ignore_errors=True)
+    shutil.rmtree(_USER_RESOURCES, ignore_errors=True)
+
+
+@pytest.fixture(autouse=True)
+def empty_scene(extension):
+    """Every test starts from an empty file with the extension enabled."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield bpy.context
+
+
+@pytest.fixture
+def sample_rig(extension, empty_scene):
+    """The sample humanoid, added by its operator as a user would."""
+    result = bpy.ops.demoblend.sample_rig_add()
+    assert result == {"FINISHED"}
+    return bpy.context.view_layer.objects.active
+
+
+@pytest.fixture
+def rigify_metarig(extension, empty_scene):
+    """Rigify's 159-bone human metarig (Rigify ships with Blender)."""
+    addon_utils.enable("rigify", default_set=True, handle_error=_raise)
+    bpy.ops.object.armature_human_metarig_add()
+    return bpy.context.view_layer.objects.active
+
+
+@pytest.fixture
+def ext(extension):
+    """Import an extension submodule by dotted name: ext("demoblend_addon.rig")."""
+    import importlib
+
+    return lambda name: importlib.import_module(f"{extension.__name__}.{name}")
