@@ -5,12 +5,16 @@ in reverse.
 """
 
 if "bpy" in locals():
-    # "Reload Scripts": drop this package's cached submodules so the imports below load
-    # the edited code, not the modules of the previous enable.
+    # "Reload Scripts" re-runs this file in its old namespace: drop the cached submodules
+    # and our references to them, or `from . import x` would keep the previous code.
     import sys
+    import types
 
     for _name in [n for n in sys.modules if n.startswith(__name__ + ".")]:
         del sys.modules[_name]
+    for _attr, _value in list(globals().items()):
+        if isinstance(_value, types.ModuleType) and _value.__name__.startswith(__name__ + "."):
+            del globals()[_attr]
 
 import bpy  # noqa: E402,F401  (its presence in globals() marks a reload, above)
 

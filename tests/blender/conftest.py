@@ -15,8 +15,8 @@ import tempfile
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-REPO_MODULE = "demoblend_test"
-PACKAGE = f"bl_ext.{REPO_MODULE}.demoblend"
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from conftest_paths import PACKAGE, REPO_MODULE  # noqa: E402
 
 # Blender reads this when bpy is first imported, so it must be set before that import.
 _USER_RESOURCES = tempfile.mkdtemp(prefix="demoblend-user-")

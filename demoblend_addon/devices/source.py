@@ -1,0 +1,653 @@
+"""The Source interface every device implements, its reader-thread base, and device-clock helpers.
+
+Contract for subclass authors
+=============================
+
+A *source* turns one transport (a UDP port, a TCP connection, a serial port, a HID device,
+a take file) into timestamped :class:`~.sample.Sample` objects in Blender's frame (metres,
+Z up, right-handed, quaternions ``(w, x, y, z)``) -- axes and quaternion order are converted
+*inside* the source, before a Sample is built.
+
+Life cycle (all called from the main thread)::
+
+    src.open()     # validate settings, allocate; never blocks on the device
+    src.start()    # start the reader thread; it connects (and reconnects) by itself
+    ... src.drain() every tick, src.send(cmd) for rumble/LEDs ...
+    src.stop()     # stop and join the thread, close the transport (open() state kept)
+    src.close()    # stop() + release everything; the source cannot be restarted
+
+``with src:`` is ``open(); start()`` on entry and ``close()`` on exit.
+
+Reading samples -- two consumers, one queue:
+
+* ``drain()`` (== ``drain(newest_only=False)``) returns *every* sample published since the
+  last drain, in arrival order. This is what a recorder uses.
+* ``drain(newest_only=True)`` returns every event sample (``Kind.BUTTONS``: edges are never
+  dropped) plus only the newest pose-like sample (pose, orientation, scalars, accel) per
+  ``(source, channel)``; the skipped ones are counted in ``stats.coalesced``. This is what a
+  live view uses.
+* ``add_sink(callable)`` registers a function called *in the reader thread* with every
+  sample as it is published (a :class:`~.takefile.TakeWriter` is such a callable). A recorder
+  that must not depend on the drain rate uses a sink; the live view can then drain with
+  ``newest_only=True`` and nothing is lost.
+* If nobody drains for a long time, pose-like samples pending in the queue are coalesced to
+  the newest per channel once more than ``max_pending_poses`` are waiting (counted in
+  ``stats.coalesced``); events are still never dropped. Sinks always see every sample.
+
+State: ``src.state`` is a :class:`SourceState`, ``src.state_reason`` a sentence for the UI.
+Counters: ``src.stats`` is a live :class:`SourceStats` (``stats.snapshot()`` copies it).
+
+Writing a threaded source: subclass :class:`ThreadedSource` and implement
+
+``_connect()``
+    Open the transport *and* run the device's initialisation (LEDs, reporting mode,
+    calibration read, cookie exchange...). Called again after every loss, so it must work
+    from scratch each time. Raise an exception (``OSError`` and friends) on failure.
+``_read(timeout_s) -> list[Sample]``
+    Block at most ``timeout_s`` for data; return the samples of every frame completed
+    (possibly ``[]``). Stamp ``t_host_ns = time.monotonic_ns()`` when a frame completes (or
+    map the device clock with :class:`DeviceClock`). Raise an exception from
+    ``transport_errors`` (``OSError``, ``serial.SerialException`` -- itself an ``OSError`` --
+    or :class:`TransportLost`) when the device is gone; raise :class:`EndOfStream` when a
+    finite stream (a take file) is exhausted; raise :class:`FatalSourceError` for a problem
+    that retrying cannot fix (e.g. a protocol version mismatch). Count bad frames in
+    ``self.stats.malformed`` and sequence gaps in ``self.stats.gaps`` (see
+    :class:`SequenceCounter`) -- a parser never raises on bad bytes.
+``_write(command)``
+    Send one command from the outbox (called only from the reader thread, between reads,
+    at most once per ``min_write_interval_s``). Commands are whatever the subclass accepts
+    (bytes for most). Optional; the default raises ``NotImplementedError`` when used.
+``_disconnect()``
+    Close the transport; must not raise and must be safe to call twice. For devices that
+    need it (WiiMote rumble off) do the "safe state" writes here.
+
+Optional hooks: ``_on_connected()`` (after each successful connect, in the thread),
+``_waiting_reason()`` (the STALE reason before the first data, e.g. "listening on
+127.0.0.1:39539, no data yet"), ``settings()`` (JSON-able settings for take headers) and
+``_wait_backoff(seconds)`` (tests record the back-off sequence through it). ``_connect``
+may raise :class:`EndOfStream` too (an empty take). Sinks run in the reader thread: keep
+them short and thread-safe (``TakeWriter.append`` is).
+
+The base class provides the thread, both queues, STALE after ``stale_after_periods`` (3)
+times ``expected_period_s`` without data (the last pose of every channel is re-published
+once with ``FLAG_STALE``), an optional watchdog (``watchdog_s``: no data for that long counts
+as a loss), reconnection with exponential back-off ``backoff_initial_s`` (0.5 s) doubling to
+``backoff_max_s`` (5 s) -- class attributes, override them per instance in tests --, a
+``reconnects`` counter, the ERROR state with its reason, and a clean stop (the thread is
+joined; ``_disconnect()`` always runs).
+
+Thread-safety: ``drain``, ``send``, ``state`` and ``stats`` may be used from any thread.
+"""
+
+from __future__ import annotations
+
+import collections
+import enum
+import logging
+import threading
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Callable, Iterable
+
+from .sample import FLAG_STALE, Kind, Sample
+
+log = logging.getLogger(__name__)
+
+#: Kinds a live view may coalesce to the newest per channel. Everything else is an event.
+POSE_LIKE_KINDS = frozenset({Kind.POSE, Kind.ORIENTATION, Kind.SCALARS, Kind.ACCEL})
+
+SampleSink = Callable[[Sample], Any]
+
+
+class SourceState(str, enum.Enum):
+    DISCONNECTED = "disconnected"  # not started, stopped, or a finite stream ended
+    CONNECTING = "connecting"      # opening the transport / running the device init
+    STREAMING = "streaming"        # data arrives within the expected period
+    STALE = "stale"                # connected, but no data for 3x the expected period
+    ERROR = "error"                # the last attempt failed; state_reason says why
+
+
+class TransportLost(OSError):
+    """Raised by a subclass's ``_read``/``_write`` when its device went away."""
+
+
+class EndOfStream(Exception):
+    """Raised by ``_read`` when a finite stream (a take file) has no more samples."""
+
+
+class FatalSourceError(Exception):
+    """A problem retrying cannot fix (bad settings, protocol version mismatch)."""
+
+
+@dataclass
+class SourceStats:
+    """Counters of one source. Mutated by the reader thread; read them from anywhere."""
+
+    received: int = 0      # samples published
+    packets: int = 0       # transport frames/packets/datagrams read (subclasses count)
+    malformed: int = 0     # frames that failed to parse, wrong checksum, bad framing
+    gaps: int = 0          # samples missing according to the device's sequence numbers
+    reconnects: int = 0    # successful connections after a loss
+    connect_failures: int = 0  # attempts to connect that failed
+    coalesced: int = 0     # pose-like samples skipped by newest-only drains or queue compaction
+    stale_events: int = 0  # times the source went STALE
+    sent: int = 0          # output commands written
+    send_errors: int = 0   # output commands that failed to write
+    send_dropped: int = 0  # output commands dropped because the outbox was full
+    sink_errors: int = 0   # exceptions raised by sinks (logged, not propagated)
+
+    def snapshot(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class Source:
+    """Base of every source: state, counters, the sample queue, the outbox and sinks.
+
+    Subclasses that are not thread-based may call :meth:`_publish` from wherever their
+    samples come from. See the module docstring for the full contract.
+    """
+
+    #: short type name written into take headers ("vmc", "vrpn", "replay", ...)
+    source_type = "source"
+    max_pending_poses = 8192
+    outbox_maxlen = 64
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.stats = SourceStats()
+        self._lock = threading.Lock()
+        self._pending: list[Sample] = []
+        self._pending_poses = 0
+        self._last_pose: dict[tuple[str, str], Sample] = {}
+        self._outbox: collections.deque[Any] = collections.deque()
+        self._sinks: list[SampleSink] = []
+        self._state = SourceState.DISCONNECTED
+        self._state_reason = "not started"
+        self._opened = False
+        self._closed = False
+
+    # ----- state -----------------------------------------------------------------------
+    @property
+    def state(self) -> SourceState:
+        return self._state
+
+    @property
+    def state_reason(self) -> str:
+        return self._state_reason
+
+    def _set_state(self, state: SourceState, reason: str) -> None:
+        if state != self._state or reason != self._state_reason:
+            log.debug("%s: %s (%s)", self.name, state.value, reason)
+        self._state = state
+        self._state_reason = reason
+
+    def settings(self) -> dict[str, Any]:
+        """JSON-serialisable settings, written into take-file headers."""
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        """This source as a take-file header entry."""
+        return {
+            "name": self.name,
+            "type": self.source_type,
+            "settings": self.settings(),
+            "units": "m",
+            "axes": "blender: right-handed, Z up; quaternions w,x,y,z",
+        }
+
+    # ----- life cycle ------------------------------------------------------------------
+    def open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"source {self.name!r} is closed and cannot be reopened")
+        self._opened = True
+
+    def start(self) -> None:
+        if not self._opened:
+            self.open()
+
+    def stop(self) -> None:
+        self._set_state(SourceState.DISCONNECTED, "stopped")
+
+    def close(self) -> None:
+        self.stop()
+        self._closed = True
+        self._opened = False
+
+    def __enter__(self) -> "Source":
+        self.open()
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    # ----- samples ---------------------------------------------------------------------
+    def add_sink(self, sink: SampleSink) -> None:
+        """Call ``sink(sample)`` for every sample, in the publishing (reader) thread."""
+        with self._lock:
+            self._sinks = [*self._sinks, sink]
+
+    def remove_sink(self, sink: SampleSink) -> None:
+        with self._lock:
+            self._sinks = [s for s in self._sinks if s is not sink]
+
+    def _publish(self, samples: Iterable[Sample], *, count: bool = True) -> None:
+        """Queue samples for ``drain`` and hand them to the sinks. Any thread may call it.
+
+        ``count=False`` for re-published (held) samples, which are not new data."""
+        samples = list(samples)
+        if not samples:
+            return
+        with self._lock:
+            pending = self._pending
+            last_pose = self._last_pose
+            for sample in samples:
+                pending.append(sample)
+                if sample.kind in POSE_LIKE_KINDS:
+                    self._pending_poses += 1
+                    last_pose[(sample.source, sample.channel)] = sample
+            if count:
+                self.stats.received += len(samples)
+            if self._pending_poses > self.max_pending_poses:
+                self._pending, kept_poses, dropped = _coalesce(pending)
+                self._pending_poses = kept_poses
+                self.stats.coalesced += dropped
+            sinks = self._sinks
+        for sink in sinks:
+            for sample in samples:
+                try:
+                    sink(sample)
+                except Exception:  # a broken sink must not kill the reader thread
+                    self.stats.sink_errors += 1
+                    if self.stats.sink_errors == 1:
+                        log.exception("%s: sink %r failed (further failures are counted only)",
+                                      self.name, sink)
+                    break
+
+    def drain(self, newest_only: bool = False) -> list[Sample]:
+        """Every sample since the last drain, or (``newest_only``) every event plus the newest
+        pose-like sample per channel. Never blocks."""
+        with self._lock:
+            pending, self._pending, self._pending_poses = self._pending, [], 0
+        if not newest_only or not pending:
+            return pending
+        kept, _, dropped = _coalesce(pending)
+        if dropped:
+            with self._lock:
+                self.stats.coalesced += dropped
+        return kept
+
+    def drain_all(self) -> list[Sample]:
+        """Alias of ``drain(newest_only=False)``."""
+        return self.drain(newest_only=False)
+
+    def pending_count(self) -> int:
+        with self._lock:
+            return len(self._pending)
+
+    def last_pose(self, channel: str, source: str | None = None) -> Sample | None:
+        """The newest pose-like sample ever published on a channel (not consumed by drain)."""
+        with self._lock:
+            return self._last_pose.get((source or self.name, channel))
+
+    # ----- output ----------------------------------------------------------------------
+    def send(self, command: Any) -> None:
+        """Queue an output command (rumble, LEDs); the I/O thread writes it. Never blocks."""
+        with self._lock:
+            if len(self._outbox) >= self.outbox_maxlen:
+                self._outbox.popleft()
+                self.stats.send_dropped += 1
+            self._outbox.append(command)
+
+    def _pop_command(self) -> Any | None:
+        with self._lock:
+            return self._outbox.popleft() if self._outbox else None
+
+    def _requeue_command(self, command: Any) -> None:
+        with self._lock:
+            self._outbox.appendleft(command)
+
+
+def _coalesce(samples: list[Sample]) -> tuple[list[Sample], int, int]:
+    """Keep every event and the newest pose-like sample per (source, channel), in order.
+
+    Returns (kept samples, number of pose-like samples kept, number dropped)."""
+    newest: dict[tuple[str, str], int] = {}
+    for index, sample in enumerate(samples):
+        if sample.kind in POSE_LIKE_KINDS:
+            newest[(sample.source, sample.channel)] = index
+    keep_indices = set(newest.values())
+    kept = [s for i, s in enumerate(samples) if s.kind not in POSE_LIKE_KINDS or i in keep_indices]
+    pose_total = sum(1 for s in samples if s.kind in POSE_LIKE_KINDS)
+    return kept, len(keep_indices), pose_total - len(keep_indices)
+
+
+class ThreadedSource(Source):
+    """A source with one reader thread that connects, reads, writes and reconnects.
+
+    Subclasses implement ``_connect``, ``_read``, ``_disconnect`` (and ``_write`` for
+    output); see the module docstring.
+    """
+
+    #: exceptions that mean "the device is gone": disconnect, back off, reconnect
+    transport_errors: tuple[type[BaseException], ...] = (OSError, TransportLost, EOFError)
+    #: seconds the reader blocks in ``_read``; also the worst-case latency of ``send``/``stop``
+    read_timeout_s = 0.05
+    #: the device's normal sample period; None disables STALE detection
+    expected_period_s: float | None = None
+    stale_after_periods = 3.0
+    #: no data for this long counts as a loss (reconnect); None disables the watchdog
+    watchdog_s: float | None = None
+    backoff_initial_s = 0.5
+    backoff_max_s = 5.0
+    #: minimum spacing of output writes (the WiiMote needs ~10 ms)
+    min_write_interval_s = 0.0
+    join_timeout_s = 5.0
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self._thread: threading.Thread | None = None
+        self._stop_event = threading.Event()
+        self._connected = False
+        self._got_data = False
+        self._last_write = 0.0
+
+    # ----- subclass hooks --------------------------------------------------------------
+    def _connect(self) -> None:
+        raise NotImplementedError
+
+    def _read(self, timeout_s: float) -> list[Sample]:
+        raise NotImplementedError
+
+    def _write(self, command: Any) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no output")
+
+    def _disconnect(self) -> None:
+        pass
+
+    def _on_connected(self) -> None:
+        """Called in the reader thread after every successful ``_connect`` (reset clocks...)."""
+
+    def _waiting_reason(self) -> str:
+        """The state reason between connecting and the first data (override for detail)."""
+        return "connected, no data yet"
+
+    # ----- life cycle ------------------------------------------------------------------
+    def start(self) -> None:
+        super().start()
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._stop_event.clear()
+        self._set_state(SourceState.CONNECTING, "starting")
+        self._thread = threading.Thread(target=self._run, name=f"demoblend-{self.name}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        thread = self._thread
+        if thread is not None:
+            thread.join(self.join_timeout_s)
+            if thread.is_alive():
+                log.error("%s: reader thread did not stop within %.1f s", self.name, self.join_timeout_s)
+                self._set_state(SourceState.ERROR, "reader thread did not stop (device call hung)")
+                return
+            self._thread = None
+        if self._state not in (SourceState.DISCONNECTED, SourceState.ERROR):
+            self._set_state(SourceState.DISCONNECTED, "stopped")
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def wait_state(self, states: Iterable[SourceState], timeout_s: float) -> bool:
+        """Block until the state is one of ``states`` (True) or the timeout passes (False)."""
+        wanted = set(states)
+        deadline = time.monotonic() + timeout_s
+        while self._state not in wanted:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    # ----- the reader thread -----------------------------------------------------------
+    def _run(self) -> None:
+        backoff = self.backoff_initial_s
+        ever_connected = False
+        final: tuple[SourceState, str] = (SourceState.DISCONNECTED, "stopped")
+        try:
+            while not self._stop_event.is_set():
+                self._set_state(SourceState.CONNECTING,
+                                "reconnecting" if ever_connected else "connecting")
+                try:
+                    self._connect()
+                except EndOfStream as exc:
+                    final = (SourceState.DISCONNECTED, str(exc) or "end of stream")
+                    return
+                except FatalSourceError as exc:
+                    log.error("%s: %s", self.name, exc)
+                    final = (SourceState.ERROR, str(exc))
+                    return
+                except Exception as exc:
+                    self._safe_disconnect()
+                    self.stats.connect_failures += 1
+                    self._fail_and_wait(exc, backoff, "cannot connect")
+                    backoff = min(backoff * 2.0, self.backoff_max_s)
+                    continue
+                if ever_connected:
+                    self.stats.reconnects += 1
+                ever_connected = True
+                self._connected = True
+                self._got_data = False
+                self._on_connected()
+                self._set_state(SourceState.STALE, self._waiting_reason())
+                try:
+                    self._stream()
+                except EndOfStream as exc:
+                    final = (SourceState.DISCONNECTED, str(exc) or "end of stream")
+                    return
+                except FatalSourceError as exc:
+                    log.error("%s: %s", self.name, exc)
+                    final = (SourceState.ERROR, str(exc))
+                    return
+                except Exception as exc:
+                    self._safe_disconnect()
+                    if self._got_data:  # it worked for a while: start the back-off afresh
+                        backoff = self.backoff_initial_s
+                    expected = isinstance(exc, self.transport_errors)
+                    if not expected:
+                        log.exception("%s: unexpected error while streaming", self.name)
+                    self._fail_and_wait(exc, backoff, "lost" if expected else "error")
+                    backoff = min(backoff * 2.0, self.backoff_max_s)
+                    continue
+                return  # _stream returned: stop requested
+        finally:
+            self._safe_disconnect()
+            self._set_state(*final)
+
+    def _fail_and_wait(self, exc: BaseException, backoff: float, what: str) -> None:
+        detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        self._set_state(SourceState.ERROR, f"{what}: {detail}; retrying in {backoff:.1f} s")
+        log.warning("%s: %s: %s; retrying in %.1f s", self.name, what, detail, backoff)
+        self._wait_backoff(backoff)
+
+    def _wait_backoff(self, seconds: float) -> None:
+        """Sleep before the next connection attempt; returns early when stop is requested."""
+        self._stop_event.wait(seconds)
+
+    def _safe_disconnect(self) -> None:
+        self._connected = False
+        try:
+            self._disconnect()
+        except Exception:
+            log.exception("%s: error while disconnecting", self.name)
+
+    def _stream(self) -> None:
+        """Read until stop is requested; exceptions propagate to ``_run``."""
+        last_data = time.monotonic()
+        stale = True
+        while not self._stop_event.is_set():
+            self._service_outbox()
+            samples = self._read(self.read_timeout_s)
+            now = time.monotonic()
+            if samples:
+                self._got_data = True
+                last_data = now
+                self._publish(samples)
+                if stale:
+                    stale = False
+                    self._set_state(SourceState.STREAMING, "receiving data")
+                continue
+            silent_for = now - last_data
+            if self.watchdog_s is not None and silent_for > self.watchdog_s:
+                raise TransportLost(f"no data for {silent_for:.1f} s (watchdog)")
+            period = self.expected_period_s
+            if not stale and period is not None and silent_for > self.stale_after_periods * period:
+                stale = True
+                self.stats.stale_events += 1
+                self._set_state(SourceState.STALE, f"no data for {silent_for * 1000:.0f} ms")
+                self._publish_stale_poses()
+
+    def _publish_stale_poses(self) -> None:
+        """Hold the last pose of every channel, flagged, so consumers see it is not live."""
+        now_ns = time.monotonic_ns()
+        with self._lock:
+            held = [replace(s, t_host_ns=now_ns, flags=s.flags | FLAG_STALE)
+                    for s in self._last_pose.values() if not s.flags & FLAG_STALE]
+        self._publish(held, count=False)
+
+    def _service_outbox(self) -> None:
+        while True:
+            if self.min_write_interval_s:
+                if time.monotonic() - self._last_write < self.min_write_interval_s:
+                    return
+            command = self._pop_command()
+            if command is None:
+                return
+            try:
+                self._write(command)
+            except self.transport_errors:
+                self.stats.send_errors += 1
+                self._requeue_command(command)
+                raise
+            except Exception:
+                self.stats.send_errors += 1
+                log.exception("%s: cannot write %r", self.name, command)
+                continue
+            self.stats.sent += 1
+            self._last_write = time.monotonic()
+            if self.min_write_interval_s:
+                return
+
+
+# ----- device clocks and sequence numbers ------------------------------------------------
+class Unwrapper:
+    """Turns a counter that wraps at ``modulus`` into a monotonically extended value.
+
+    A step backwards by more than half the modulus is taken as a wrap; smaller steps
+    backwards are reordering and are returned as-is (not unwrapped forward)."""
+
+    def __init__(self, modulus: float) -> None:
+        if modulus <= 0:
+            raise ValueError("modulus must be positive")
+        self.modulus = modulus
+        self._epoch = 0.0
+        self._last: float | None = None
+
+    def reset(self) -> None:
+        self._epoch = 0.0
+        self._last = None
+
+    def __call__(self, value: float) -> float:
+        last = self._last
+        if last is not None:
+            if value - last < -self.modulus / 2:
+                self._epoch += self.modulus
+            elif value - last > self.modulus / 2 and self._epoch >= self.modulus:
+                # a late sample from before the last wrap
+                return value + self._epoch - self.modulus
+        self._last = value
+        return value + self._epoch
+
+
+def sequence_gap(previous: int, current: int, modulus: int) -> int:
+    """Samples missing between two sequence numbers of a counter wrapping at ``modulus``.
+
+    0 for consecutive numbers; duplicates and reordered (older) numbers also give 0."""
+    step = (current - previous) % modulus
+    if step == 0 or step > modulus // 2:
+        return 0
+    return step - 1
+
+
+class SequenceCounter:
+    """Counts missing sequence numbers of one stream (wrapping at ``modulus``)."""
+
+    def __init__(self, modulus: int = 1 << 16) -> None:
+        self.modulus = modulus
+        self._previous: int | None = None
+        self.gaps = 0
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def update(self, seq: int) -> int:
+        """Feed the next sequence number; returns how many were missing before it."""
+        previous = self._previous
+        missing = 0 if previous is None else sequence_gap(previous, seq, self.modulus)
+        if previous is None or (seq - previous) % self.modulus <= self.modulus // 2:
+            self._previous = seq % self.modulus
+        self.gaps += missing
+        return missing
+
+
+class DeviceClock:
+    """Maps a device clock (seconds) to host ``time.monotonic_ns()`` without jitter.
+
+    ``offset = min(t_host - t_device)`` over the last ``window_s`` seconds of host time: the
+    least-delayed sample of the window sets the offset, so transport jitter (which only ever
+    *adds* delay) does not show in the mapped times, and a mapped time is never later than
+    the host's arrival stamp of its sample. Drift between the clocks is followed as the
+    window slides. ``wrap_s`` unwraps a device clock that wraps (e.g. a u32 microsecond
+    counter: ``wrap_s=2**32 / 1e6``). A device clock that jumps back or forward by more than
+    ``reset_after_s`` against the host (device rebooted) restarts the mapping.
+    """
+
+    def __init__(self, window_s: float = 5.0, wrap_s: float | None = None,
+                 reset_after_s: float = 1.0) -> None:
+        self.window_ns = int(window_s * 1e9)
+        self.reset_after_ns = int(reset_after_s * 1e9)
+        self._unwrap = Unwrapper(wrap_s) if wrap_s else None
+        # monotonic deque of (t_host_ns, offset_ns) with increasing offsets: the front is the minimum
+        self._window: collections.deque[tuple[int, int]] = collections.deque()
+        self.resets = 0
+
+    def reset(self) -> None:
+        self._window.clear()
+        if self._unwrap is not None:
+            self._unwrap.reset()
+
+    @property
+    def offset_ns(self) -> int | None:
+        return self._window[0][1] if self._window else None
+
+    def to_host_ns(self, t_device_s: float, t_host_ns: int) -> int:
+        """The host time of a device timestamp, given the host time the sample arrived."""
+        if self._unwrap is not None:
+            t_device_s = self._unwrap(t_device_s)
+        device_ns = int(round(t_device_s * 1e9))
+        offset = t_host_ns - device_ns
+        window = self._window
+        if window:
+            current = window[0][1]
+            # the sample arrived "before it was sent" (device jumped forward) or far later
+            # than any recent one (device jumped back): the clocks' relation changed
+            if offset < current - self.reset_after_ns or offset > current + self.reset_after_ns:
+                window.clear()
+                self.resets += 1
+        while window and window[-1][1] >= offset:
+            window.pop()
+        window.append((t_host_ns, offset))
+        horizon = t_host_ns - self.window_ns
+        while len(window) > 1 and window[0][0] < horizon:
+            window.popleft()
+        return device_ns + window[0][1]
