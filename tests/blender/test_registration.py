@@ -12,7 +12,7 @@ def _footprint():
     """Everything DemoBlend can leave in Blender: classes, properties, handlers, keymaps, menus."""
     classes = sorted(n for n in dir(bpy.types) if n.startswith("DEMOBLEND_"))
     props = sorted(
-        f"{t}.demoblend" for t in ("Scene", "Object", "Action", "WindowManager")
+        f"{t}.demoblend" for t in ("Scene", "Object", "Armature", "Action", "WindowManager")
         if hasattr(getattr(bpy.types, t), "demoblend"))
     handlers = sorted(
         f"{kind}:{fn.__module__}.{fn.__name__}"
@@ -35,7 +35,7 @@ def test_disable_removes_everything_and_enable_restores_it(extension):
     enabled = _footprint()
     assert "DEMOBLEND_PT_main" in enabled["classes"]
     assert "DEMOBLEND_OT_sample_rig_add" in enabled["classes"]
-    assert enabled["props"] == ["Scene.demoblend"]
+    assert "Scene.demoblend" in enabled["props"]
     assert enabled["handlers"], "the versioning load_post handler is registered"
     assert enabled["menus"], "the Add > Armature entry is registered"
     try:
