@@ -6,7 +6,6 @@ factory settings, a throwaway user extension repository holding this source tree
 `read_homefile(use_empty=True)`, which keeps the extension enabled.
 """
 
-import os
 import pathlib
 import shutil
 import sys
@@ -18,9 +17,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from conftest_paths import PACKAGE, REPO_MODULE  # noqa: E402
 
+from sample_rigs import headless  # noqa: E402  (tests/conftest.py put the repo root on sys.path)
+
 # Blender reads this when bpy is first imported, so it must be set before that import.
-_USER_RESOURCES = tempfile.mkdtemp(prefix="demoblend-user-")
-os.environ["BLENDER_USER_RESOURCES"] = _USER_RESOURCES
+_USER_RESOURCES = headless.isolate_user_resources()
 
 import bpy  # noqa: E402
 import addon_utils  # noqa: E402
@@ -30,20 +30,11 @@ def _raise(exc):
     raise exc
 
 
-def _install_extension():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    repo_dir = pathlib.Path(tempfile.mkdtemp(prefix="demoblend-repo-"))
-    (repo_dir / "demoblend").symlink_to(ROOT, target_is_directory=True)
-    bpy.context.preferences.extensions.repos.new(
-        name="DemoBlend Test", module=REPO_MODULE, custom_directory=str(repo_dir), source="USER")
-    addon_utils.enable(PACKAGE, default_set=True, handle_error=_raise)
-    return repo_dir
-
-
 @pytest.fixture(scope="session")
 def extension():
     """The enabled extension's package module (`bl_ext.demoblend_test.demoblend`)."""
-    repo_dir = _install_extension()
+    package, repo_dir = headless.enable_from_source(REPO_MODULE)
+    assert package == PACKAGE
     yield sys.modules[PACKAGE]
     addon_utils.disable(PACKAGE, default_set=True)
     shutil.rmtree(repo_dir, ignore_errors=True)

@@ -1,0 +1,49 @@
+"""The sample humanoid: reproducible, the documented size and names, saved and reloaded."""
+
+import numpy as np
+import pytest
+
+import bpy
+
+
+def _rest_table(obj):
+    return sorted(
+        (b.name, b.parent.name if b.parent else "", tuple(np.round(b.head_local, 6)),
+         tuple(np.round(b.tail_local, 6)), b.use_connect)
+        for b in obj.data.bones)
+
+
+def test_rig_dimensions_and_orientation(ext, sample_rig):
+    bones = sample_rig.data.bones
+    tops = max(max(b.head_local.z, b.tail_local.z) for b in bones)
+    assert tops == pytest.approx(1.75, abs=1e-6)
+    assert min(min(b.head_local.z, b.tail_local.z) for b in bones) >= 0.0
+    # T-pose: the left arm points along +X, the right along -X; the face looks down -Y.
+    assert bones["hand.L"].head_local.x > 0.6 and bones["hand.R"].head_local.x < -0.6
+    assert bones["toe.L"].tail_local.y < bones["foot.L"].head_local.y
+    assert len(bones) == 52
+    humanoid = ext("sample_rigs.humanoid")
+    for role, bone in humanoid.BONE_MAP.items():
+        for name in ([bone] if isinstance(bone, str) else bone):
+            assert name in bones, f"role {role}: bone {name} missing"
+
+
+def test_rig_is_reproducible_and_survives_save_reload(ext, sample_rig, tmp_path):
+    first = _rest_table(sample_rig)
+    first_name = sample_rig.name
+    assert bpy.ops.demoblend.sample_rig_add() == {"FINISHED"}
+    second = bpy.context.view_layer.objects.active
+    second_name = second.name
+    assert second_name != first_name and _rest_table(second) == first
+    path = str(tmp_path / "rig.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)  # invalidates every Python reference to old data
+    assert _rest_table(bpy.data.objects[first_name]) == first
+    assert bpy.context.scene.demoblend.armature == bpy.data.objects[second_name]
+
+
+def test_operator_refuses_outside_object_mode(ext, sample_rig):
+    bpy.ops.object.mode_set(mode="POSE")
+    assert not bpy.ops.demoblend.sample_rig_add.poll()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert bpy.ops.demoblend.sample_rig_add.poll()
