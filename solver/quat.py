@@ -1,8 +1,12 @@
 """Vectorised quaternion math, (w, x, y, z) order as Blender, on arrays of shape (..., 4).
 
 Every function broadcasts over leading dimensions and never loops in Python, so the same
-code serves one pose, a batch of poses inside an optimizer step, and whole clips.
+code serves one pose, a batch of poses inside an optimizer step, and whole clips. The
+`*_tuple` functions at the end do the same math on one quaternion as plain float tuples,
+for per-frame paths where numpy's call overhead would dominate.
 """
+
+import math
 
 import numpy as np
 
@@ -43,10 +47,16 @@ def rotate(q, v):
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    # v + w t + u x t with t = 2 u x v, written per component: np.cross costs more than
+    # the arithmetic on the small arrays FK handles, and gives the same floats
+    w, x, y, z = q[..., 0:1], q[..., 1:2], q[..., 2:3], q[..., 3:4]
+    vx, vy, vz = v[..., 0:1], v[..., 1:2], v[..., 2:3]
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return np.concatenate((vx + w * tx + (y * tz - z * ty),
+                           vy + w * ty + (z * tx - x * tz),
+                           vz + w * tz + (x * ty - y * tx)), axis=-1)
 
 
 def to_matrix(q):
@@ -190,3 +200,53 @@ def make_continuous(q, axis=0):
         flips = np.cumprod(np.where(dots < 0.0, -1.0, 1.0), axis=0)
         q[1:] *= flips[..., None]
     return np.moveaxis(q, 0, axis)
+
+
+# -- one quaternion at a time, on tuples of floats ---------------------------------------
+#
+# Per-frame paths (the live mapping) handle a handful of quaternions per call, where
+# numpy's per-call overhead costs ten times the arithmetic. These take and return plain
+# tuples and do exactly the math of their array versions above.
+
+
+def multiply_tuple(a, b):
+    """Hamilton product a * b of two (w, x, y, z) tuples."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def conjugate_tuple(q):
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def normalize_tuple(q):
+    n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) ** 0.5
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def rotate_tuple(q, v):
+    """Rotate the 3-tuple v by the unit quaternion q."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty),
+            vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx))
+
+
+def power_tuple(q, t):
+    """q**t for one unit quaternion: the same axis, t times the angle (angle in [0, pi])."""
+    if q[0] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    s = math.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if s <= 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)
+    half = math.atan2(s, q[0]) * t
+    k = math.sin(half) / s
+    return (math.cos(half), q[1] * k, q[2] * k, q[3] * k)

@@ -33,6 +33,7 @@ class Skeleton:
     rest_rotations: np.ndarray
     _index: dict = field(init=False, repr=False, compare=False)
     _chains: dict = field(init=False, repr=False, compare=False)
+    _levels: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         names = tuple(str(n) for n in self.names)
@@ -44,6 +45,11 @@ class Skeleton:
             raise SolverError(
                 f"skeleton arrays disagree: {n} names, parents {parents.shape}, "
                 f"translations {t.shape}, rotations {r.shape}")
+        bad = ~(np.all(np.isfinite(t), axis=1) & np.all(np.isfinite(r), axis=1))
+        if np.any(bad):
+            raise SolverError(
+                f"joint '{names[int(np.flatnonzero(bad)[0])]}' has a rest transform that is not "
+                f"finite (a zero rotation, NaN or inf)")
         if len(set(names)) != n:
             dup = sorted({x for x in names if names.count(x) > 1})
             raise SolverError(f"skeleton has duplicate joint names: {', '.join(dup)}")
@@ -58,6 +64,15 @@ class Skeleton:
         object.__setattr__(self, "rest_rotations", r)
         object.__setattr__(self, "_index", {name: i for i, name in enumerate(names)})
         object.__setattr__(self, "_chains", {})
+        # Joints grouped by depth, so full FK runs one vectorised step per level of the
+        # hierarchy instead of one per joint (same operations, same results).
+        depth = np.zeros(n, dtype=np.int64)
+        for i, p in enumerate(parents):
+            if p >= 0:
+                depth[i] = depth[p] + 1
+        levels = tuple(
+            (np.flatnonzero(depth == d), parents[depth == d]) for d in range(int(depth.max(initial=0)) + 1))
+        object.__setattr__(self, "_levels", levels)
 
     # -- construction ---------------------------------------------------------------
 
@@ -145,9 +160,17 @@ class Skeleton:
             local_pos = self.rest_translations + quat.rotate(self.rest_rotations, translations)
         else:
             local_pos = np.broadcast_to(self.rest_translations, lead + (n, 3))
-        order = range(n) if joints is None else joints
+        if joints is None:
+            roots = self._levels[0][0]
+            pos[..., roots, :] = local_pos[..., roots, :]
+            rot[..., roots, :] = local_rot[..., roots, :]
+            for idx, par in self._levels[1:]:
+                pr = rot[..., par, :]
+                pos[..., idx, :] = pos[..., par, :] + quat.rotate(pr, local_pos[..., idx, :])
+                rot[..., idx, :] = quat.multiply(pr, local_rot[..., idx, :])
+            return pos, rot
         parents = self.parents
-        for i in order:
+        for i in joints:
             p = parents[i]
             if p < 0:
                 pos[..., i, :] = local_pos[..., i, :]
@@ -227,5 +250,20 @@ def bone_rest_matrix(head, tail, roll):
 
 def skeleton_from_bone_table(names, parents, heads, tails, rolls):
     """A Skeleton from an edit-bone table (Blender's head / tail / roll per bone)."""
-    mats = np.array([bone_rest_matrix(h, t, r) for h, t, r in zip(heads, tails, rolls)])
-    return Skeleton.from_rest_matrices(names, parents, mats)
+    names = list(names)
+    if not len(names) == len(parents) == len(heads) == len(tails) == len(rolls):
+        raise SolverError(
+            f"bone table columns disagree: {len(names)} names, {len(parents)} parents, "
+            f"{len(heads)} heads, {len(tails)} tails, {len(rolls)} rolls")
+    mats = []
+    for name, h, t, r in zip(names, heads, tails, rolls):
+        h = np.asarray(h, dtype=float)
+        t = np.asarray(t, dtype=float)
+        if h.shape != (3,) or t.shape != (3,):
+            raise SolverError(f"bone '{name}': head and tail must be 3-vectors")
+        if not (np.all(np.isfinite(h)) and np.all(np.isfinite(t)) and np.isfinite(float(r))):
+            raise SolverError(f"bone '{name}': its head, tail or roll is not finite")
+        if np.linalg.norm(t - h) < 1e-9:
+            raise SolverError(f"bone '{name}' has zero length (head and tail both at {tuple(h)})")
+        mats.append(bone_rest_matrix(h, t, r))
+    return Skeleton.from_rest_matrices(names, parents, np.array(mats))
