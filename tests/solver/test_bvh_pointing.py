@@ -1,0 +1,146 @@
+"""Real human motion: a pointing cluster from the Perception Neuron BVH takes.
+
+Eight pointing gestures (24 fps, centimetres, Y up) with their hand-annotated emphasis
+frames as parameterization frames: time alignment of examples of different timing, and
+a 2-DOF pointing solve on the real data.
+"""
+
+import json
+import os
+import pathlib
+
+import numpy as np
+import pytest
+
+import solver
+from solver import quat
+from solver.align import aligned_timeline
+from solver.bvh import parse_bvh, read_bvh
+
+# The shared data sits beside the repository (../shared), on developer machines and in CI.
+DATA = pathlib.Path(os.environ.get(
+    "DEMOBLEND_PN_GESTURES", pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "pn-gestures"))
+
+INDEX_TIP = "RightHandIndex3"
+
+
+@pytest.fixture(scope="module")
+def takes():
+    phases = json.loads((DATA / "phases.json").read_text())
+    out = []
+    for name in sorted(phases):
+        motion = read_bvh(DATA / name)
+        assert motion.n_frames == phases[name]["frames"]
+        emphasis = phases[name]["phases"]["emphasis"]["frame"] - 1  # 1-based in the file
+        out.append((motion, emphasis))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cluster(takes):
+    return solver.Cluster([m.clip(e) for m, e in takes], "pointing")
+
+
+def world_pose(skeleton, rotations, root):
+    translations = np.zeros(rotations.shape[:-2] + (skeleton.n_joints, 3))
+    translations[..., 0, :] = root
+    return skeleton.fk(rotations, translations)
+
+
+def test_bvh_takes_load_in_blender_units(takes):
+    motion, emphasis = takes[0]
+    sk = motion.skeleton
+    assert sk.names[0] == "Hips"  # the static "reference" root was dropped
+    assert np.isclose(motion.fps, 24.0, atol=1e-2)
+    pos, _ = world_pose(sk, motion.rotations, motion.root_translation)
+    hand = pos[:, sk.index("RightHand")]
+    head = pos[:, sk.index("Head")]
+    # Z up, metres: the hand starts near the hip (about 0.93 m) and rises at the stroke.
+    assert 0.85 < hand[0, 2] < 1.0
+    assert hand[emphasis, 2] > hand[0, 2] + 0.15
+    assert 1.5 < head[0, 2] < 1.8
+    for other, _ in takes[1:]:
+        assert other.skeleton.same_structure(sk)
+
+
+def test_alignment_of_real_examples_of_different_timing(takes, cluster):
+    clips = cluster.clips
+    lead_ins = np.array([c.lead_in for c in clips])
+    assert lead_ins.max() - lead_ins.min() > 0.5  # the takes really differ in timing
+    weights = np.linspace(1.0, 2.0, len(clips))
+    timeline = aligned_timeline(clips, weights)
+    p = timeline.param_frame
+    assert np.allclose(timeline.sample_frames[:, p], [e for _, e in takes])
+    w = weights / weights.sum()
+    assert p == round(float(w @ lead_ins) * timeline.fps)
+    # Whole blend of two takes of different timing: at the aligned param frame it is the
+    # param-frame blend, and the hand is up where both takes have it up.
+    i, j = int(np.argmin(lead_ins)), int(np.argmax(lead_ins))
+    motion = cluster.blend_motion([i, j], [0.5, 0.5])
+    pose, root = cluster.blend_param_pose([i, j], [0.5, 0.5])
+    frame = int(motion.param_frame)
+    assert quat.angle_between(motion.rotations[frame], pose).max() < 1e-7
+    sk = cluster.skeleton
+    pos, _ = world_pose(sk, motion.rotations, motion.root_translation)
+    hand_z = pos[:, sk.index("RightHand"), 2]
+    assert hand_z[frame] > hand_z[0] + 0.15
+
+
+def pointing_axis(takes):
+    """The index tip bone's own direction (towards its End Site), in its local frame."""
+    end = takes[0][0].end_sites[INDEX_TIP]
+    return end / np.linalg.norm(end)
+
+
+def test_pointing_solve_on_real_gestures(takes, cluster):
+    axis = pointing_axis(takes)
+    constraint = solver.PointingConstraint(INDEX_TIP, axis=axis)
+    blender = solver.InverseBlender(cluster, constraint, k=6)
+    sk = cluster.skeleton
+    tip = sk.index(INDEX_TIP)
+    rng = np.random.default_rng(0)
+    for pair in ([0, 1], [2, 3], [1, 6]):
+        # A target the cluster can point at: 2.5 m along the ray of a blend of two takes.
+        weights = rng.dirichlet([2.0, 2.0])
+        pose, root = cluster.blend_param_pose(pair, weights)
+        pos, rot = world_pose(sk, pose, root)
+        target = pos[tip] + 2.5 * quat.rotate(rot[tip], axis)
+        result = blender.solve(target)
+        rbf = blender.rbf(target)
+        assert result.error <= rbf.error
+        assert result.error < 1e-3, (pair, result.error, rbf.error)
+        # The baked motion points there at its param frame.
+        motion = blender.blend_motion(result)
+        mpos, mrot = world_pose(sk, motion.rotations, motion.root_translation)
+        f = int(motion.param_frame)
+        ray = quat.rotate(mrot[f, tip], axis)
+        to_target = target - mpos[f, tip]
+        assert np.linalg.norm(ray - to_target / np.linalg.norm(to_target)) < 2e-3
+
+
+def test_bvh_errors_name_the_problem():
+    with pytest.raises(solver.SolverError, match="cannot read"):
+        read_bvh(DATA / "missing.bvh")
+    with pytest.raises(solver.SolverError, match="HIERARCHY"):
+        parse_bvh("MOTION Frames: 1")
+    text = (DATA / "pointcenter2.bvh").read_text()
+    cut = text[: text.index("MOTION") + 200]
+    with pytest.raises(solver.SolverError, match="frames"):
+        parse_bvh(cut)
+
+
+def test_chain_blend_matches_full_fk_on_the_bvh_rig(takes, cluster):
+    # The BVH rig has a rotated root rest frame (Y up -> Z up) and a moving root.
+    axis = pointing_axis(takes)
+    blender = solver.InverseBlender(cluster, solver.PointingConstraint(INDEX_TIP, axis=axis, origin=(0.01, 0.0, 0.0)), k=5)
+    rng = np.random.default_rng(1)
+    indices = np.array([[0, 2, 4, 6, 7]])
+    weights = rng.dirichlet(np.ones(5), size=(1, 3))
+    world = blender.chain_blend.world(*blender.chain_blend.gather(indices), weights)[INDEX_TIP]
+    sk = cluster.skeleton
+    tip = sk.index(INDEX_TIP)
+    for b in range(3):
+        pose, root = cluster.blend_param_pose(indices[0], weights[0, b])
+        pos, rot = world_pose(sk, pose, root)
+        assert np.allclose(world[0, b, 0], pos[tip] + quat.rotate(rot[tip], [0.01, 0.0, 0.0]), atol=1e-12)
+        assert np.allclose(world[0, b, 1], quat.rotate(rot[tip], axis), atol=1e-12)

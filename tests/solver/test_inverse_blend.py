@@ -1,0 +1,253 @@
+"""Inverse blending: recovery of known weights, bad input, unreachable targets, warm starts,
+batches, every optimizer, and the chain evaluation against full forward kinematics."""
+
+import numpy as np
+import pytest
+
+import solver
+from sample_rigs import humanoid
+from solver import quat
+from solver.clip import MotionClip
+
+SKELETON = solver.skeleton_from_bone_table(*humanoid.bone_table())
+ARM = ["spine_01", "spine_02", "spine_03", "upper_arm.R", "forearm.R", "hand.R", "index_01.R"]
+
+
+def reaching_like_cluster(n, seed=0, n_frames=30):
+    """n smooth clips whose right arm and spine move differently (synthetic, no IK needed)."""
+    rng = np.random.default_rng(seed)
+    clips = []
+    for i in range(n):
+        t = np.linspace(0.0, 1.0, n_frames)[:, None]
+        rot = np.tile(quat.IDENTITY, (n_frames, SKELETON.n_joints, 1))
+        for name in ARM:
+            j = SKELETON.index(name)
+            axis = rng.normal(size=3)
+            angle = rng.uniform(0.2, 0.9) * t[:, 0] * (1.0 if name.startswith(("upper", "fore")) else 0.3)
+            rot[:, j] = quat.from_axis_angle(np.broadcast_to(axis, (n_frames, 3)), angle)
+        root = np.zeros((n_frames, 3))
+        root[:, 1] = 0.02 * i * t[:, 0]
+        clips.append(MotionClip(SKELETON, rot, root, 30.0, n_frames - 1 - (i % 3), None, f"ex{i}"))
+    return solver.Cluster(clips, "synthetic")
+
+
+def hand_position(cluster, indices, weights, effector="hand.R"):
+    rot, root = cluster.blend_param_pose(indices, weights)
+    translations = np.zeros((SKELETON.n_joints, 3))
+    translations[0] = root
+    return SKELETON.fk_effector(rot, effector, translations)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    return reaching_like_cluster(10)
+
+
+def test_chain_evaluation_matches_full_forward_kinematics(cluster):
+    constraints = [solver.PositionConstraint("hand.R", offset=(0.0, 0.08, 0.01)),
+                   solver.PointingConstraint("index_01.R", axis=(0.0, 1.0, 0.0), origin=(0.0, 0.02, 0.0)),
+                   solver.RotationConstraint("hand.R")]
+    blender = solver.InverseBlender(cluster, constraints, k=5)
+    rng = np.random.default_rng(3)
+    indices = np.array([[0, 3, 5, 7, 9]])
+    weights = rng.dirichlet(np.ones(5), size=(1, 4))
+    local, root = blender.chain_blend.gather(indices)
+    world = blender.chain_blend.world(local, root, weights)
+    for b in range(4):
+        rot, root_t = cluster.blend_param_pose(indices[0], weights[0, b])
+        translations = np.zeros((SKELETON.n_joints, 3))
+        translations[0] = root_t
+        pos, rots = SKELETON.fk(rot, translations)
+        h, i = SKELETON.index("hand.R"), SKELETON.index("index_01.R")
+        assert np.allclose(world["hand.R"][0, b, 0], pos[h] + quat.rotate(rots[h], [0.0, 0.08, 0.01]), atol=1e-12)
+        assert np.allclose(world["index_01.R"][0, b, 0], pos[i] + quat.rotate(rots[i], [0.0, 0.02, 0.0]), atol=1e-12)
+        assert np.allclose(world["index_01.R"][0, b, 1], quat.rotate(rots[i], [0.0, 1.0, 0.0]), atol=1e-12)
+        assert np.allclose(world["hand.R"][0, b, 1:4], quat.to_matrix(rots[h]).T, atol=1e-12)
+
+
+def test_recovers_known_weights_from_a_target_they_produce():
+    # 4 examples, 3 free weights, a 3-DOF target: the weights are determined.
+    cluster = reaching_like_cluster(4, seed=1)
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=4, tolerance=1e-9)
+    known = np.array([0.1, 0.4, 0.2, 0.3])
+    target, _ = hand_position(cluster, np.arange(4), known)
+    result = blender.solve(target)
+    assert result.reached and result.error < 1e-9
+    recovered = np.zeros(4)
+    recovered[result.indices] = result.weights
+    assert np.allclose(recovered, known, atol=1e-5)
+    # The solved weights reproduce the target through the full skeleton FK, and the baked
+    # whole motion reaches it at its param frame.
+    p, _ = hand_position(cluster, result.indices, result.weights)
+    assert np.linalg.norm(p - target) < 1e-8
+    motion = blender.blend_motion(result)
+    translations = np.zeros((motion.n_frames, SKELETON.n_joints, 3))
+    translations[:, 0] = motion.root_translation
+    pos, _ = SKELETON.fk_effector(motion.rotations, "hand.R", translations)
+    assert np.linalg.norm(pos[int(motion.param_frame)] - target) < 1e-8
+
+
+@pytest.mark.parametrize("method", ["lm", "nelder_mead", "hill_climbing", "gradient_descent", "coordinate_search"])
+def test_every_optimizer_improves_on_rbf(cluster, method):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=6)
+    rng = np.random.default_rng(4)
+    target, _ = hand_position(cluster, [1, 4, 6], rng.dirichlet(np.ones(3)))
+    result = blender.solve(target, method=method)
+    rbf = blender.rbf(target)
+    assert result.method == method
+    assert result.error <= rbf.error
+    assert result.error < 0.25 * rbf.error or result.reached
+    assert np.isclose(result.weights.sum(), 1.0) and np.all(result.weights >= 0.0)
+    assert result.time_s > 0.0 and result.iterations >= 0
+
+
+def test_default_reaches_blend_targets_precisely(cluster):
+    # All examples blended, so the blend that made each target is available to the solver.
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=10)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        idx = rng.choice(10, size=3, replace=False)
+        target, _ = hand_position(cluster, idx, rng.dirichlet(np.ones(3)))
+        result = blender.solve(target)
+        assert result.error <= blender.tolerance or result.error < 1e-3
+
+
+def test_unreachable_target_is_flagged_and_never_worse_than_rbf(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    for target in ([3.0, -2.0, 1.0], [0.0, 0.0, -1.0], [-0.3, -0.5, 2.5]):
+        result = blender.solve(target)
+        assert not result.reached and result.unreachable
+        assert result.error <= result.rbf_errors[0] + 1e-12
+        assert result.errors.shape == (1,) and result.error > 0.1
+        for method in ("nelder_mead", "coordinate_search"):
+            other = blender.solve(target, method=method)
+            assert other.error <= other.rbf_errors[0] + 1e-12
+
+
+def test_warm_start_is_used_when_it_helps(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    rng = np.random.default_rng(6)
+    target, _ = hand_position(cluster, [2, 5], [0.3, 0.7])
+    first = blender.solve(target)
+    nudged = target + [0.001, 0.0, -0.0005]
+    cold = blender.solve(nudged)
+    warm = blender.solve(nudged, warm_start=first)
+    assert warm.error <= max(cold.error, blender.tolerance)
+    assert warm.iterations <= cold.iterations
+    # Same target again from its own solution: nothing to do.
+    again = blender.solve(target, warm_start=first)
+    assert again.iterations == 0 and again.reached
+    # A tuple (indices, weights) works too, and warm starts never make a solve worse than RBF.
+    bad = blender.solve(target, warm_start=(first.indices[:1], [1.0]))
+    assert bad.error <= bad.rbf_errors[0] + 1e-12
+    assert rng is not None
+
+
+def test_batch_equals_singles(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    rng = np.random.default_rng(7)
+    targets = np.array([hand_position(cluster, rng.choice(10, 3, replace=False), rng.dirichlet(np.ones(3)))[0]
+                        for _ in range(12)] + [[2.0, 2.0, 2.0]])
+    batch = blender.solve_batch(targets)
+    assert len(batch) == 13 and batch.weights.shape == (13, 8)
+    for i, target in enumerate(targets):
+        single = blender.solve(target)
+        assert np.array_equal(batch.indices[i], single.indices)
+        assert np.allclose(batch.weights[i], single.weights, atol=1e-6)
+        assert np.allclose(batch.errors[i], single.errors, atol=1e-7)
+        assert batch.reached[i] == single.reached
+        assert batch.result(i).iterations == single.iterations
+    assert not batch.reached[-1]
+    warm = blender.solve_batch(targets, warm_starts=[batch.result(i) for i in range(13)])
+    assert np.all(warm.iterations[batch.reached] == 0)
+    assert np.all(warm.objective <= batch.objective + 1e-15)
+
+
+def test_multiple_constraints_with_priorities(cluster):
+    constraints = [solver.PositionConstraint("hand.R"),
+                   solver.RotationConstraint("hand.R", axis=(0.0, 1.0, 0.0), priority=0.5)]
+    blender = solver.InverseBlender(cluster, constraints, k=10)
+    rot, root = cluster.blend_param_pose([0, 3, 8], [0.2, 0.5, 0.3])
+    translations = np.zeros((SKELETON.n_joints, 3))
+    translations[0] = root
+    p, q = SKELETON.fk_effector(rot, "hand.R", translations)
+    result = blender.solve([p, q])
+    assert result.errors.shape == (2,)
+    assert np.all(result.errors <= result.rbf_errors + 1e-12)
+    assert result.errors[0] < 1e-3
+
+
+def test_bad_input_raises_a_clear_message(cluster):
+    position = solver.PositionConstraint("hand.R")
+    with pytest.raises(solver.SolverError, match="empty"):
+        solver.InverseBlender([], position)
+    with pytest.raises(solver.SolverError, match="larger than the cluster"):
+        solver.InverseBlender(cluster, position, k=11)
+    names, parents, heads, tails, rolls = humanoid.bone_table()
+    other = solver.skeleton_from_bone_table(names, parents, [(h[0], h[1], h[2] * 0.9) for h in heads],
+                                            [(t[0], t[1], t[2] * 0.9) for t in tails], rolls)
+    foreign = MotionClip(other, cluster.clips[0].rotations, None, 30.0, 3, name="other rig")
+    with pytest.raises(solver.SolverError, match="different skeletons"):
+        solver.InverseBlender(list(cluster.clips) + [foreign], position)
+    blender = solver.InverseBlender(cluster, position, k=4)
+    with pytest.raises(solver.SolverError, match="NaN"):
+        blender.solve([0.0, np.nan, 1.0])
+    with pytest.raises(solver.SolverError, match="NaN"):
+        blender.solve_batch([[0.0, 0.0, 1.0], [np.inf, 0.0, 0.0]])
+    with pytest.raises(solver.SolverError, match="parameterization frame"):
+        MotionClip(SKELETON, cluster.clips[0].rotations, None, 30.0, None, name="unmarked")
+    with pytest.raises(solver.SolverError, match="'wrist.R' is not in the skeleton"):
+        solver.InverseBlender(cluster, solver.PositionConstraint("wrist.R"))
+    with pytest.raises(solver.SolverError, match="unknown optimizer"):
+        blender.solve([0.0, 0.0, 1.0], method="simulated_annealing")
+    with pytest.raises(solver.SolverError, match="3 numbers"):
+        blender.solve([0.0, 1.0])
+
+
+def test_the_solver_never_imports_bpy():
+    import subprocess
+    import sys
+    code = ("import sys, solver, solver.bvh, solver.inverse_blend; "
+            "assert 'bpy' not in sys.modules and 'mathutils' not in sys.modules")
+    root = str(__import__("pathlib").Path(__file__).resolve().parents[2])
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+def test_default_solver_runs_without_scipy():
+    # Blender bundles numpy but not scipy: everything but Nelder-Mead must work without it.
+    import subprocess
+    import sys
+    code = """
+import sys, importlib.abc
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "scipy" or name.startswith("scipy."):
+            raise ImportError(name)
+sys.meta_path.insert(0, Block())
+import numpy as np, solver
+from sample_rigs import humanoid
+sk = solver.skeleton_from_bone_table(*humanoid.bone_table())
+rng = np.random.default_rng(0)
+clips = []
+for i in range(6):
+    rot = np.tile(solver.quat.IDENTITY, (5, sk.n_joints, 1))
+    for name in ("upper_arm.R", "forearm.R", "spine_02"):
+        rot[:, sk.index(name)] = solver.quat.from_axis_angle(rng.normal(size=3), rng.uniform(0.2, 0.8))
+    clips.append(solver.MotionClip(sk, rot, None, 30.0, 4))
+blender = solver.InverseBlender(clips, solver.PositionConstraint("hand.R"), k=6)
+pose, root = blender.cluster.blend_param_pose([0, 1, 2], [0.3, 0.3, 0.4])
+target = sk.fk_effector(pose, "hand.R")[0]
+result = blender.solve(target)
+assert result.reached, result
+for method in ("hill_climbing", "gradient_descent", "coordinate_search", "rbf"):
+    blender.solve(target, method=method)
+try:
+    blender.solve(target, method="nelder_mead")
+except solver.SolverError as exc:
+    assert "scipy" in str(exc)
+else:
+    raise AssertionError("Nelder-Mead ran without scipy")
+assert "scipy" not in sys.modules
+"""
+    root = str(__import__("pathlib").Path(__file__).resolve().parents[2])
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root)

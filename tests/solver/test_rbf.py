@@ -1,0 +1,54 @@
+"""Gaussian RBF weights: they reproduce the examples at their own parameters."""
+
+import numpy as np
+import pytest
+
+import solver
+from solver.rbf import default_sigma, project_weights, rbf_weights
+
+
+def test_rbf_reproduces_each_example_at_its_own_features():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(8, 3))
+    for j in range(8):
+        w = rbf_weights(features, features[j])
+        assert np.allclose(w, np.eye(8)[j], atol=1e-6)
+
+
+def test_rbf_batches_over_targets_and_matches_single_queries():
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(5, 8, 2))
+    queries = rng.normal(size=(5, 2))
+    batch = rbf_weights(features, queries)
+    for t in range(5):
+        assert np.allclose(batch[t], rbf_weights(features[t], queries[t]))
+
+
+def test_default_sigma_is_the_mean_nearest_neighbour_spacing():
+    features = np.array([[0.0], [1.0], [3.0]])
+    # nearest distances: 1, 1, 2 -> mean 4/3
+    assert np.isclose(default_sigma(features), 4.0 / 3.0)
+    assert default_sigma(np.zeros((1, 3))) == 1.0
+
+
+def test_rbf_weights_are_smooth_and_symmetric():
+    features = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    w = rbf_weights(features, np.array([0.5, 0.5]))
+    assert np.allclose(w, w[0], atol=1e-9)  # symmetric point, symmetric weights
+    assert 0.5 < w.sum() < 1.5  # Gaussian RBF weights sum to about one between examples
+    a = rbf_weights(features, np.array([0.3, 0.2]))
+    b = rbf_weights(features, np.array([0.3 + 1e-6, 0.2]))
+    assert np.max(np.abs(a - b)) < 1e-4
+
+
+def test_projected_weights_are_a_valid_blend():
+    raw = np.array([[0.7, -0.2, 0.5], [-1.0, -2.0, -0.5]])
+    w = project_weights(raw)
+    assert np.allclose(w.sum(axis=-1), 1.0) and np.all(w >= 0.0)
+    assert np.allclose(w[0], [0.7 / 1.2, 0.0, 0.5 / 1.2])
+    assert np.allclose(w[1], [0.0, 0.0, 1.0])
+
+
+def test_rbf_rejects_nan_queries():
+    with pytest.raises(solver.SolverError, match="NaN"):
+        rbf_weights(np.zeros((3, 2)) + np.arange(3)[:, None], np.array([np.nan, 0.0]))
