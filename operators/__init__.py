@@ -1,8 +1,8 @@
 """DemoBlend's operators (bpy.types.Operator classes only): thin, they validate, call the core, report."""
 
-from . import rig
+from . import bone_map, rig
 
-_modules = (rig,)
+_modules = (rig, bone_map)
 
 
 def register():

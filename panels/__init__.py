@@ -1,8 +1,8 @@
 """DemoBlend's UI: the "DemoBlend" sidebar tab of the 3D viewport and menu entries."""
 
-from . import main, menus
+from . import main, menus, rig
 
-_modules = (main, menus)
+_modules = (main, rig, menus)
 
 
 def register():

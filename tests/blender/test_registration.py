@@ -12,8 +12,9 @@ def _footprint():
     """Everything DemoBlend can leave in Blender: classes, properties, handlers, keymaps, menus."""
     classes = sorted(n for n in dir(bpy.types) if n.startswith("DEMOBLEND_"))
     props = sorted(
-        f"{t}.demoblend" for t in ("Scene", "Object", "Armature", "Action", "WindowManager")
-        if hasattr(getattr(bpy.types, t), "demoblend"))
+        f"{t}.{name}" for t in ("Scene", "Object", "Armature", "Action", "WindowManager")
+        for name in ("demoblend", "demoblend_bone_map")
+        if hasattr(getattr(bpy.types, t), name))
     handlers = sorted(
         f"{kind}:{fn.__module__}.{fn.__name__}"
         for kind in dir(bpy.app.handlers) if not kind.startswith("_")
@@ -36,6 +37,7 @@ def test_disable_removes_everything_and_enable_restores_it(extension):
     assert "DEMOBLEND_PT_main" in enabled["classes"]
     assert "DEMOBLEND_OT_sample_rig_add" in enabled["classes"]
     assert "Scene.demoblend" in enabled["props"]
+    assert "Armature.demoblend_bone_map" in enabled["props"]
     assert enabled["handlers"], "the versioning load_post handler is registered"
     assert enabled["menus"], "the Add > Armature entry is registered"
     try:

@@ -1,0 +1,144 @@
+"""Operators for the character's bone map: detect it from a known rig naming, clear it, edit the spine chain."""
+
+import bpy
+
+from ..demoblend_addon import bone_map, rig_profiles
+from ..demoblend_addon.errors import report_exception
+
+
+# Static items (not a callback): Blender keeps the strings alive and the default can be named.
+_PROFILE_ITEMS = [("AUTO", "Automatic", "Use the profile whose naming matches the bones best")] + [
+    (p.name, p.label, f"Map the bones as a {p.label} rig") for p in rig_profiles.PROFILES.values()
+]
+
+
+def _poll_target(cls, context, need_map=False):
+    obj = bone_map.target_armature(context)
+    if obj is None:
+        cls.poll_message_set("Set a DemoBlend character, or make an armature active")
+        return None
+    if obj.mode == "EDIT":
+        cls.poll_message_set(f"Leave Edit Mode of '{obj.name}' first")
+        return None
+    if need_map and not bone_map.has_bone_map(obj):
+        cls.poll_message_set(f"'{obj.name}' has no bone map yet: detect it first")
+        return None
+    return obj
+
+
+class DEMOBLEND_OT_bone_map_detect(bpy.types.Operator):
+    """Detect which bones play the roles (spine, head, arms, fingers) of the character or active armature"""
+
+    bl_idname = "demoblend.bone_map_detect"
+    bl_label = "Detect Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    profile: bpy.props.EnumProperty(
+        name="Profile",
+        description="The rig naming to map by",
+        items=_PROFILE_ITEMS,
+        default="AUTO",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_target(cls, context) is not None
+
+    def execute(self, context):
+        obj = bone_map.target_armature(context)
+        try:
+            detection = bone_map.detect_and_store(obj, None if self.profile == "AUTO" else self.profile)
+        except Exception as exc:  # noqa: BLE001 - report_exception tells domain errors from bugs
+            return report_exception(self, exc)
+        stored = obj.data.demoblend_bone_map
+        pose = stored.bl_rna.properties["rest_pose"].enum_items[stored.rest_pose].name
+        if detection.profile == rig_profiles.CUSTOM:
+            self.report({"WARNING"}, f"'{obj.name}': no known rig naming matches its bones; "
+                                     f"assign the {len(rig_profiles.ROLES)} roles by hand in the Rig panel")
+        elif detection.missing_roles:
+            self.report({"WARNING"}, f"'{obj.name}' ({detection.label}, {pose}): missing roles: "
+                                     f"{rig_profiles.describe_missing(detection.missing_roles)}")
+        else:
+            self.report({"INFO"}, f"'{obj.name}' ({detection.label}, {pose}): all "
+                                  f"{len(rig_profiles.ROLES)} roles found")
+        if detection.note:
+            self.report({"INFO"}, detection.note)
+        return {"FINISHED"}
+
+
+class DEMOBLEND_OT_bone_map_clear(bpy.types.Operator):
+    """Remove the bone map from the character (or the active armature)"""
+
+    bl_idname = "demoblend.bone_map_clear"
+    bl_label = "Clear Bone Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_target(cls, context, need_map=True) is not None
+
+    def execute(self, context):
+        obj = bone_map.target_armature(context)
+        bone_map.clear(obj)
+        self.report({"INFO"}, f"Cleared the bone map of '{obj.name}'")
+        return {"FINISHED"}
+
+
+class DEMOBLEND_OT_bone_map_spine_add(bpy.types.Operator):
+    """Add a spine bone to the chain, after the selected spine entry"""
+
+    bl_idname = "demoblend.bone_map_spine_add"
+    bl_label = "Add Spine Bone"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_target(cls, context, need_map=True) is not None
+
+    def execute(self, context):
+        obj = bone_map.target_armature(context)
+        stored = obj.data.demoblend_bone_map
+        try:
+            stored.active_role_index = bone_map.add_spine_bone(obj, stored.active_role_index)
+        except Exception as exc:  # noqa: BLE001
+            return report_exception(self, exc)
+        return {"FINISHED"}
+
+
+class DEMOBLEND_OT_bone_map_spine_remove(bpy.types.Operator):
+    """Remove the selected spine bone from the chain"""
+
+    bl_idname = "demoblend.bone_map_spine_remove"
+    bl_label = "Remove Spine Bone"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = _poll_target(cls, context, need_map=True)
+        if obj is None:
+            return False
+        stored = obj.data.demoblend_bone_map
+        index = stored.active_role_index
+        if not (0 <= index < len(stored.roles)) or stored.roles[index].role != bone_map.SPINE:
+            cls.poll_message_set("Select a spine entry of the bone map")
+            return False
+        return True
+
+    def execute(self, context):
+        obj = bone_map.target_armature(context)
+        stored = obj.data.demoblend_bone_map
+        try:
+            bone_map.remove_spine_bone(obj, stored.active_role_index)
+        except Exception as exc:  # noqa: BLE001
+            return report_exception(self, exc)
+        stored.active_role_index = min(stored.active_role_index, len(stored.roles) - 1)
+        return {"FINISHED"}
+
+
+classes = (
+    DEMOBLEND_OT_bone_map_detect,
+    DEMOBLEND_OT_bone_map_clear,
+    DEMOBLEND_OT_bone_map_spine_add,
+    DEMOBLEND_OT_bone_map_spine_remove,
+)
+register, unregister = bpy.utils.register_classes_factory(classes)
