@@ -25,6 +25,14 @@ from .clip import MotionClip
 from .errors import SolverError
 from .skeleton import Skeleton
 
+def _is_float(token):
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
@@ -62,6 +70,7 @@ def read_bvh(path, scale=0.01, z_up=True):
 
 
 def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
+    """Parse BVH text; `source` names the file in error messages (SolverError)."""
     tokens = text.split()
     pos = 0
 
@@ -80,7 +89,20 @@ def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
         if got.upper() != word.upper():
             fail(f"expected '{word}', found '{got}'")
 
-    if take().upper() != "HIERARCHY":
+    def number(what, integer=False, minimum=None):
+        """The next token as a finite number (an int with `integer`), else fail naming `what`."""
+        token = take()
+        try:
+            value = int(token) if integer else float(token)
+        except ValueError:
+            fail(f"{what} must be {'an integer' if integer else 'a number'}, found '{token}'")
+        if not integer and not math.isfinite(value):
+            fail(f"{what} must be finite, found '{token}'")
+        if minimum is not None and value < minimum:
+            fail(f"{what} must be at least {minimum}, found '{token}'")
+        return value
+
+    if not tokens or take().upper() != "HIERARCHY":
         fail("not a BVH file (no HIERARCHY)")
     names, parents, offsets, channels, end_sites = [], [], [], [], {}
 
@@ -91,16 +113,15 @@ def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
         parents.append(parent)
         expect("{")
         expect("OFFSET")
-        try:
-            offsets.append([float(take()) for _ in range(3)])
-        except ValueError:
-            fail(f"bad OFFSET of joint '{joint_name}'")
+        offsets.append([number(f"OFFSET of joint '{joint_name}'") for _ in range(3)])
         channels.append([])
         while True:
             word = take()
             upper = word.upper()
             if upper == "CHANNELS":
-                count = int(take())
+                count = number(f"CHANNELS count of joint '{joint_name}'", integer=True, minimum=0)
+                if count > 6:
+                    fail(f"CHANNELS count of joint '{joint_name}' is {count}; a joint has at most 6")
                 channels[index] = [take() for _ in range(count)]
             elif upper == "JOINT":
                 joint(index)
@@ -108,7 +129,7 @@ def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
                 expect("Site")
                 expect("{")
                 expect("OFFSET")
-                end_sites[joint_name] = [float(take()) for _ in range(3)]
+                end_sites[joint_name] = [number(f"End Site OFFSET of joint '{joint_name}'") for _ in range(3)]
                 expect("}")
             elif word == "}":
                 return
@@ -117,21 +138,34 @@ def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
 
     expect("ROOT")
     joint(-1)
-    if tokens[pos].upper() == "ROOT":
+    if pos < len(tokens) and tokens[pos].upper() == "ROOT":
         fail("several ROOT hierarchies are not supported")
     expect("MOTION")
     expect("Frames:")
-    n_frames = int(take())
+    n_frames = number("Frames", integer=True, minimum=1)
     expect("Frame")
     expect("Time:")
-    frame_time = float(take())
+    frame_time = number("Frame Time")
     if frame_time <= 0.0:
         fail("Frame Time must be positive")
     n_channels = sum(len(c) for c in channels)
     values = tokens[pos:pos + n_frames * n_channels]
     if len(values) < n_frames * n_channels:
         fail(f"MOTION has {len(values)} numbers, {n_frames} frames x {n_channels} channels expected")
-    data = np.array(values, dtype=float).reshape(n_frames, n_channels)
+    try:
+        data = np.array(values, dtype=float).reshape(n_frames, n_channels)
+    except ValueError:
+        bad = next(i for i, v in enumerate(values) if not _is_float(v))
+        pos += bad
+        fail(f"MOTION value '{values[bad]}' (frame {bad // max(n_channels, 1) + 1}, "
+             f"channel {bad % max(n_channels, 1) + 1}) is not a number")
+    finite = np.isfinite(data)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite.ravel())[0])
+        pos += bad
+        fail(f"MOTION value '{values[bad]}' (frame {bad // n_channels + 1}, channel {bad % n_channels + 1}) "
+             "is not finite")
+    pos += len(values)
 
     n_joints = len(names)
     rotations = np.tile(quat.IDENTITY, (n_frames, n_joints, 1))

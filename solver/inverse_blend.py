@@ -240,6 +240,34 @@ class BatchResult:
                            self.method)
 
 
+def _positive(name, value):
+    """`value` as a float > 0, else a SolverError naming the parameter."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise SolverError(f"{name} must be a positive number, got {value!r}") from None
+    if not (np.isfinite(number) and number > 0.0):
+        raise SolverError(f"{name} must be a positive number, got {value!r}")
+    return number
+
+
+def _positive_or_none(name, value):
+    return None if value is None else _positive(name, value)
+
+
+def _count(name, value, minimum=0):
+    """`value` as an int >= minimum (an integer-valued number), else a SolverError naming it."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise SolverError(f"{name} must be a whole number, got {value!r}") from None
+    if not np.isfinite(number) or number != int(number):
+        raise SolverError(f"{name} must be a whole number, got {value!r}")
+    if number < minimum:
+        raise SolverError(f"{name} must be at least {minimum}, got {value!r}")
+    return int(number)
+
+
 class InverseBlender:
     """Inverse blending of one cluster toward one set of constraints.
 
@@ -262,9 +290,7 @@ class InverseBlender:
         n = cluster.n_examples
         if k is None:
             k = min(8, n)
-        k = int(k)
-        if k < 1:
-            raise SolverError(f"k must be at least 1, got {k}")
+        k = _count("k", k, minimum=1)
         if k > n:
             raise SolverError(
                 f"k = {k} is larger than the cluster ({n} example{'s' if n != 1 else ''}); "
@@ -275,9 +301,9 @@ class InverseBlender:
         if method != "rbf":
             get_optimizer(method)
         self.method = method
-        self.sigma = sigma
-        self.tolerance = float(tolerance)
-        self.max_iterations = int(max_iterations)
+        self.sigma = _positive_or_none("sigma", sigma)
+        self.tolerance = _positive("tolerance", tolerance)
+        self.max_iterations = _count("max_iterations", max_iterations)
         self.restart = bool(restart)
         self.chain_blend = ChainBlend(cluster, self.constraints)
         # Each example alone, once: its world vectors give features and normalisations.

@@ -31,13 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._linalg import solve_small
 from .errors import SolverError
-
-try:  # LAPACK directly: for one small system numpy's wrapper costs more than the solve
-    from scipy.linalg.lapack import dgesv as _dgesv
-except ImportError:  # pragma: no cover - scipy is a dependency; keep numpy working alone
-    def _dgesv(a, b):
-        return None, None, np.linalg.solve(a, b), 0
 
 FD_STEP = 1e-6
 # LM stops at a stationary point (the linear model predicts less than this share of the
@@ -174,14 +169,6 @@ def _cut_at_zero(w, d):
     return np.where((w <= 0.0) & (d < 0.0), 0.0, alpha * d)
 
 
-def _solve_small(a, b):
-    """Solve one small dense system; LAPACK directly, numpy's wrapper costs more than the solve."""
-    _, _, x, info = _dgesv(a, b)
-    if info != 0:
-        return np.linalg.lstsq(a, b, rcond=None)[0]
-    return x
-
-
 _PERTURBATIONS = {}
 
 
@@ -242,7 +229,7 @@ def _levenberg_marquardt_one(problem, w, max_iterations, step, damping):
             kkt[:k, :k] = np.where(free[:, None], damped, eye)
             kkt[:k, k] = free
             rhs[:k] = np.where(free, -grad, -w)
-            d = _solve_small(kkt, rhs)[:k]
+            d = solve_small(kkt, rhs)[:k]
             if first is None:
                 first = d
             negative = free & (w + d < 0.0)

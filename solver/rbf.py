@@ -15,12 +15,8 @@ A tiny ridge (1e-10 relative) keeps K invertible when two examples coincide.
 
 import numpy as np
 
+from ._linalg import solve_small
 from .errors import SolverError
-
-try:  # LAPACK directly: for one small system numpy's batched wrapper costs more than the solve
-    from scipy.linalg.lapack import dgesv as _dgesv
-except ImportError:  # pragma: no cover
-    _dgesv = None
 
 
 def default_sigma(features):
@@ -86,15 +82,8 @@ def rbf_weights(features, query, sigma=None, ridge=1e-10):
     at_query = np.exp(-_sq_distances(query[..., None, :], features)[..., 0, :] / sigma2[..., 0])
     # K is symmetric: w = A^T k(q) = K^-1 k(q).
     if kernel.ndim == 3 and kernel.shape[0] == 1:
-        return _solve_one(kernel[0], at_query[0])[None]  # one target: skip numpy's batched wrapper
+        return solve_small(kernel[0], at_query[0])[None]  # one target: skip numpy's batched wrapper
     return np.linalg.solve(kernel, at_query[..., None])[..., 0]
-
-
-def _solve_one(a, b):
-    if _dgesv is None:  # pragma: no cover - scipy is a dependency
-        return np.linalg.solve(a, b)
-    _, _, x, info = _dgesv(a, b)
-    return x if info == 0 else np.linalg.lstsq(a, b, rcond=None)[0]
 
 
 def project_weights(weights):

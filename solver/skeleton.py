@@ -214,6 +214,11 @@ def compose_matrices(positions, rotations):
     return m
 
 
+def _plain(vector):
+    """A vector as '(x, y, z)' with plain floats (numpy 2 would print np.float64(...))."""
+    return "(" + ", ".join(f"{float(c):g}" for c in vector) + ")"
+
+
 def bone_rest_matrix(head, tail, roll):
     """Armature-space rest matrix (4, 4) of a bone from its head, tail and roll.
 
@@ -225,7 +230,7 @@ def bone_rest_matrix(head, tail, roll):
     nor = np.asarray(tail, dtype=float) - head
     length = np.linalg.norm(nor)
     if length < 1e-9:
-        raise SolverError(f"bone with head {tuple(head)} has zero length")
+        raise SolverError(f"bone with head {_plain(head)} has zero length")
     x, y, z = nor / length
     safe_threshold = 6.1e-3
     critical_threshold_sq = 2.5e-4 ** 2
@@ -264,6 +269,6 @@ def skeleton_from_bone_table(names, parents, heads, tails, rolls):
         if not (np.all(np.isfinite(h)) and np.all(np.isfinite(t)) and np.isfinite(float(r))):
             raise SolverError(f"bone '{name}': its head, tail or roll is not finite")
         if np.linalg.norm(t - h) < 1e-9:
-            raise SolverError(f"bone '{name}' has zero length (head and tail both at {tuple(h)})")
+            raise SolverError(f"bone '{name}' has zero length (head and tail both at {_plain(h)})")
         mats.append(bone_rest_matrix(h, t, r))
     return Skeleton.from_rest_matrices(names, parents, np.array(mats))

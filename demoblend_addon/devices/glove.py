@@ -186,6 +186,18 @@ class FingerCalibration:
         return cls(data.get("open") or None, data.get("fist") or None)
 
 
+def normalised_fingers(calibration, raw: Sequence[float]) -> tuple[tuple[float, ...], int]:
+    """(values, flags) of one reading: 0..1 through a complete calibration, else the raw
+    values flagged FLAG_UNCALIBRATED. Never raises on an incomplete or unusable
+    calibration (the parsers that call it must not raise on data)."""
+    if calibration is not None and getattr(calibration, "complete", True):
+        try:
+            return tuple(calibration.normalise(raw)), 0
+        except GloveError as exc:  # e.g. a capture replaced between the check and the use
+            log.debug("finger calibration not applied: %s", exc)
+    return tuple(float(v) for v in raw), FLAG_UNCALIBRATED
+
+
 # ---------------------------------------------------------------------------------------
 # Streaming parsers.
 
@@ -216,11 +228,8 @@ class _GloveParserBase:
     def _fingers_sample(self, raw: tuple[float, ...], t_host_ns: int) -> Sample:
         with self._history_lock:
             self._raw_history.append(raw)
-        calibration = self.calibration
-        if calibration is not None and calibration.complete:
-            return Sample(self.source, self.channel, t_host_ns, None, None, Kind.SCALARS,
-                          tuple(calibration.normalise(raw)))
-        return Sample(self.source, self.channel, t_host_ns, None, None, Kind.SCALARS, raw, FLAG_UNCALIBRATED)
+        data, flags = normalised_fingers(self.calibration, raw)
+        return Sample(self.source, self.channel, t_host_ns, None, None, Kind.SCALARS, data, flags)
 
     def _bad(self, reason: str) -> None:
         self.stats.malformed += 1

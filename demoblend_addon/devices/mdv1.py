@@ -36,8 +36,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
+from ._quat import quat_multiply
 from .framing import DEFAULT_MAX_FRAME, CobsFrameSplitter, FramingError, cobs_decode, crc16, encode_frame
-from .sample import FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind, Sample
+from .glove import normalised_fingers
+from .sample import FLAG_UNTRACKED, Kind, Sample
 from .source import sequence_gap
 
 log = logging.getLogger(__name__)
@@ -116,18 +118,8 @@ Frame = ImuBundle | GloveFrame | EventFrame
 
 
 # ---------------------------------------------------------------------------------------
-# Quaternion helpers (w, x, y, z); kept here so the device layer needs no numpy.
-
-def quat_multiply(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
+# Quaternion helpers (w, x, y, z): `quat_multiply` lives in `_quat` (shared with vmc) and
+# stays importable from here.
 
 def quat_normalize(q):
     norm = math.sqrt(sum(c * c for c in q))
@@ -417,7 +409,13 @@ class Mdv1Parser:
             log.debug("%s: dropped an MDV1 frame: %s", self.source, exc)
             return []
         self.stats.frames += 1
-        return self.samples_of(frame, t_host_ns)
+        try:
+            return self.samples_of(frame, t_host_ns)
+        except ValueError as exc:  # a hook (calibration, clock) refused the frame: count, never raise
+            self.stats.malformed += 1
+            self.stats.last_error = f"frame seq {frame.seq} not converted: {exc}"
+            log.warning("%s: %s", self.source, self.stats.last_error)
+            return []
 
     def _track_seq(self, key: int, seq: int) -> None:
         previous = self._last_seq.get(key)
@@ -446,11 +444,7 @@ class Mdv1Parser:
         if isinstance(frame, GloveFrame):
             self._track_seq(TYPE_GLOVE << 8 | frame.hand, frame.seq)
             channel = "glove.R" if frame.hand else "glove.L"
-            calibration = self.glove_calibrations.get(channel)
-            if calibration is not None:
-                data, flags = tuple(calibration.normalise(frame.values)), 0
-            else:
-                data, flags = tuple(float(v) for v in frame.values), FLAG_UNCALIBRATED
+            data, flags = normalised_fingers(self.glove_calibrations.get(channel), frame.values)
             return [Sample(self.source, channel, t_host_ns, t_device, frame.seq, Kind.SCALARS, data, flags)]
         self._track_seq(TYPE_EVENT, frame.seq)
         if frame.code == EVENT_BUTTON_STATE:

@@ -24,14 +24,15 @@ Reading samples -- two consumers, one queue:
   last drain, in arrival order. This is what a recorder uses.
 * ``drain(newest_only=True)`` returns every event sample (``Kind.BUTTONS``: edges are never
   dropped) plus only the newest pose-like sample (pose, orientation, scalars, accel) per
-  ``(source, channel)``; the skipped ones are counted in ``stats.coalesced``. This is what a
-  live view uses.
+  ``(source, channel, kind)`` -- a channel carrying two kinds (a BNO08x sends orientation
+  and acceleration on one) keeps the newest of each; the skipped ones are counted in
+  ``stats.coalesced``. This is what a live view uses.
 * ``add_sink(callable)`` registers a function called *in the reader thread* with every
   sample as it is published (a :class:`~.takefile.TakeWriter` is such a callable). A recorder
   that must not depend on the drain rate uses a sink; the live view can then drain with
   ``newest_only=True`` and nothing is lost.
 * If nobody drains for a long time, pose-like samples pending in the queue are coalesced to
-  the newest per channel once more than ``max_pending_poses`` are waiting (counted in
+  the newest per channel and kind once more than ``max_pending_poses`` are waiting (counted in
   ``stats.coalesced``); events are still never dropped. Sinks always see every sample.
 
 State: ``src.state`` is a :class:`SourceState`, ``src.state_reason`` a sentence for the UI.
@@ -68,9 +69,24 @@ Optional hooks: ``_on_connected()`` (after each successful connect, in the threa
 may raise :class:`EndOfStream` too (an empty take). Sinks run in the reader thread: keep
 them short and thread-safe (``TakeWriter.append`` is).
 
+Output commands may declare how the outbox treats them (plain bytes declare nothing):
+
+``coalesce_key`` (attribute)
+    A *state* command (rumble on/off, LEDs): a newer command with the same key replaces a
+    pending one, so only the newest state is written -- a queue that filled while the
+    device was away never replays stale states, and a full outbox never drops a state.
+``expires_after_s`` (attribute, or the source's ``_command_expiry_s(command)``)
+    A *one-shot* command (a haptic pulse) that is worthless when late: dropped, and counted
+    in ``stats.send_expired``, when it is still queued that long after ``send()``.
+
+When the outbox is full, the oldest command without a coalescing key is dropped (counted
+in ``stats.send_dropped``); a state command is only dropped when nothing else is queued.
+Writes are spaced and expiry is judged on ``self.clock`` (``time.monotonic``; tests inject
+one), and every write is stamped in ``write_log`` -- the schedule the spacing is checked on.
+
 The base class provides the thread, both queues, STALE after ``stale_after_periods`` (3)
-times ``expected_period_s`` without data (the last pose of every channel is re-published
-once with ``FLAG_STALE``), an optional watchdog (``watchdog_s``: no data for that long counts
+times ``expected_period_s`` without data (the last pose of every channel and kind is
+re-published once with ``FLAG_STALE``), an optional watchdog (``watchdog_s``: no data for that long counts
 as a loss), reconnection with exponential back-off ``backoff_initial_s`` (0.5 s) doubling to
 ``backoff_max_s`` (5 s) -- class attributes, override them per instance in tests --, a
 ``reconnects`` counter, the ERROR state with its reason, and a clean stop (the thread is
@@ -134,6 +150,8 @@ class SourceStats:
     sent: int = 0          # output commands written
     send_errors: int = 0   # output commands that failed to write
     send_dropped: int = 0  # output commands dropped because the outbox was full
+    send_coalesced: int = 0  # pending state commands replaced by a newer one with the same key
+    send_expired: int = 0  # one-shot commands dropped because they were still queued too long
     sink_errors: int = 0   # exceptions raised by sinks (logged, not propagated)
 
     def snapshot(self) -> dict[str, int]:
@@ -158,8 +176,9 @@ class Source:
         self._lock = threading.Lock()
         self._pending: list[Sample] = []
         self._pending_poses = 0
-        self._last_pose: dict[tuple[str, str], Sample] = {}
-        self._outbox: collections.deque[Any] = collections.deque()
+        self._last_pose: dict[tuple[str, str, Kind], Sample] = {}
+        # entries (command, coalesce key or None, expiry deadline on self.clock or None)
+        self._outbox: collections.deque[tuple[Any, Any, float | None]] = collections.deque()
         self._sinks: list[SampleSink] = []
         self._state = SourceState.DISCONNECTED
         self._state_reason = "not started"
@@ -245,7 +264,7 @@ class Source:
                 pending.append(sample)
                 if sample.kind in POSE_LIKE_KINDS:
                     self._pending_poses += 1
-                    last_pose[(sample.source, sample.channel)] = sample
+                    last_pose[(sample.source, sample.channel, sample.kind)] = sample
             if count:
                 self.stats.received += len(samples)
             if self._pending_poses > self.max_pending_poses:
@@ -285,37 +304,97 @@ class Source:
         with self._lock:
             return len(self._pending)
 
-    def last_pose(self, channel: str, source: str | None = None) -> Sample | None:
-        """The newest pose-like sample ever published on a channel (not consumed by drain)."""
+    def last_pose(self, channel: str, source: str | None = None, kind: Kind | None = None) -> Sample | None:
+        """The newest pose-like sample ever published on a channel (not consumed by drain).
+
+        With ``kind``, the newest of that kind. Without, the newest POSE or ORIENTATION
+        sample when the channel has one (what a heading reset or a live view wants from a
+        channel that also carries acceleration), else the newest of its other kinds."""
+        key_source = source or self.name
         with self._lock:
-            return self._last_pose.get((source or self.name, channel))
+            if kind is not None:
+                return self._last_pose.get((key_source, channel, Kind(kind)))
+            found = [self._last_pose.get((key_source, channel, k)) for k in _POSE_KIND_PREFERENCE]
+        preferred = [s for s in found[:2] if s is not None] or [s for s in found[2:] if s is not None]
+        return max(preferred, key=lambda s: s.t_host_ns) if preferred else None
 
     # ----- output ----------------------------------------------------------------------
+    #: the clock of command expiry and write spacing (``time.monotonic``); tests inject one
+    clock: Callable[[], float] = staticmethod(time.monotonic)
+
+    def _command_expiry_s(self, command: Any) -> float | None:
+        """Seconds after ``send()`` at which a still-queued ``command`` is dropped (None: never).
+        Default: the command's ``expires_after_s`` attribute; sources override for defaults."""
+        return getattr(command, "expires_after_s", None)
+
     def send(self, command: Any) -> None:
-        """Queue an output command (rumble, LEDs); the I/O thread writes it. Never blocks."""
+        """Queue an output command (rumble, LEDs); the I/O thread writes it. Never blocks.
+
+        A command with a ``coalesce_key`` replaces a pending one with the same key; one with
+        an expiry is dropped if still queued when it expires (see the module docstring)."""
+        key = getattr(command, "coalesce_key", None)
+        expiry_s = self._command_expiry_s(command)
+        deadline = None if expiry_s is None else self.clock() + expiry_s
         with self._lock:
-            if len(self._outbox) >= self.outbox_maxlen:
-                self._outbox.popleft()
+            outbox = self._outbox
+            if key is not None:
+                kept = [entry for entry in outbox if entry[1] != key]
+                if len(kept) != len(outbox):
+                    self.stats.send_coalesced += len(outbox) - len(kept)
+                    outbox.clear()
+                    outbox.extend(kept)
+            if len(outbox) >= self.outbox_maxlen:
+                victim = next((entry for entry in outbox if entry[1] is None), outbox[0])
+                outbox.remove(victim)
                 self.stats.send_dropped += 1
-            self._outbox.append(command)
+            outbox.append((command, key, deadline))
+
+    def _pop_entry(self) -> tuple[Any, Any, float | None] | None:
+        """The next command entry that has not expired (expired ones are counted and dropped)."""
+        now = None
+        with self._lock:
+            outbox = self._outbox
+            while outbox:
+                entry = outbox.popleft()
+                deadline = entry[2]
+                if deadline is not None:
+                    now = self.clock() if now is None else now
+                    if now > deadline:
+                        self.stats.send_expired += 1
+                        continue
+                return entry
+        return None
 
     def _pop_command(self) -> Any | None:
+        entry = self._pop_entry()
+        return None if entry is None else entry[0]
+
+    def _requeue_entry(self, entry: tuple[Any, Any, float | None]) -> None:
+        """Put a command that failed to write back in front -- unless a newer state with the
+        same key was queued meanwhile, which supersedes it."""
         with self._lock:
-            return self._outbox.popleft() if self._outbox else None
+            key = entry[1]
+            if key is not None and any(other[1] == key for other in self._outbox):
+                self.stats.send_coalesced += 1
+                return
+            self._outbox.appendleft(entry)
 
     def _requeue_command(self, command: Any) -> None:
-        with self._lock:
-            self._outbox.appendleft(command)
+        self._requeue_entry((command, getattr(command, "coalesce_key", None), None))
+
+
+#: last_pose() without a kind: POSE and ORIENTATION first, then the other pose-like kinds
+_POSE_KIND_PREFERENCE = (Kind.POSE, Kind.ORIENTATION, Kind.SCALARS, Kind.ACCEL)
 
 
 def _coalesce(samples: list[Sample]) -> tuple[list[Sample], int, int]:
-    """Keep every event and the newest pose-like sample per (source, channel), in order.
+    """Keep every event and the newest pose-like sample per (source, channel, kind), in order.
 
     Returns (kept samples, number of pose-like samples kept, number dropped)."""
-    newest: dict[tuple[str, str], int] = {}
+    newest: dict[tuple[str, str, Kind], int] = {}
     for index, sample in enumerate(samples):
         if sample.kind in POSE_LIKE_KINDS:
-            newest[(sample.source, sample.channel)] = index
+            newest[(sample.source, sample.channel, sample.kind)] = index
     keep_indices = set(newest.values())
     kept = [s for i, s in enumerate(samples) if s.kind not in POSE_LIKE_KINDS or i in keep_indices]
     pose_total = sum(1 for s in samples if s.kind in POSE_LIKE_KINDS)
@@ -343,6 +422,11 @@ class ThreadedSource(Source):
     #: minimum spacing of output writes (the WiiMote needs ~10 ms)
     min_write_interval_s = 0.0
     join_timeout_s = 5.0
+    #: how many recent writes ``write_log`` keeps
+    write_log_size = 256
+    #: True when ``_write`` stamps each transport write itself (``_record_write``), e.g. a
+    #: command that becomes several reports, or none; else the outbox stamps each command
+    records_own_writes = False
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
@@ -350,7 +434,17 @@ class ThreadedSource(Source):
         self._stop_event = threading.Event()
         self._connected = False
         self._got_data = False
-        self._last_write = 0.0
+        self._last_write = -float("inf")
+        #: the write schedule: (time on ``self.clock``, what was written) of the recent writes,
+        #: stamped when each write finished -- the spacing the source guarantees is between these
+        self.write_log: collections.deque[tuple[float, Any]] = collections.deque(maxlen=self.write_log_size)
+
+    def _record_write(self, what: Any) -> float:
+        """Stamp a finished write on the source's clock: the write schedule and the spacing."""
+        now = self.clock()
+        self._last_write = now
+        self.write_log.append((now, what))
+        return now
 
     # ----- subclass hooks --------------------------------------------------------------
     def _connect(self) -> None:
@@ -518,23 +612,25 @@ class ThreadedSource(Source):
     def _service_outbox(self) -> None:
         while True:
             if self.min_write_interval_s:
-                if time.monotonic() - self._last_write < self.min_write_interval_s:
+                if self.clock() - self._last_write < self.min_write_interval_s:
                     return
-            command = self._pop_command()
-            if command is None:
+            entry = self._pop_entry()
+            if entry is None:
                 return
+            command = entry[0]
             try:
                 self._write(command)
             except self.transport_errors:
                 self.stats.send_errors += 1
-                self._requeue_command(command)
+                self._requeue_entry(entry)
                 raise
             except Exception:
                 self.stats.send_errors += 1
                 log.exception("%s: cannot write %r", self.name, command)
                 continue
             self.stats.sent += 1
-            self._last_write = time.monotonic()
+            if not self.records_own_writes:
+                self._record_write(command)
             if self.min_write_interval_s:
                 return
 
@@ -608,21 +704,31 @@ class DeviceClock:
     *adds* delay) does not show in the mapped times, and a mapped time is never later than
     the host's arrival stamp of its sample. Drift between the clocks is followed as the
     window slides. ``wrap_s`` unwraps a device clock that wraps (e.g. a u32 microsecond
-    counter: ``wrap_s=2**32 / 1e6``). A device clock that jumps back or forward by more than
-    ``reset_after_s`` against the host (device rebooted) restarts the mapping.
+    counter: ``wrap_s=2**32 / 1e6``).
+
+    Jumps. A sample that arrives more than ``reset_after_s`` *before* it was sent (by the
+    current mapping) proves the device clock jumped forward: the mapping restarts at once.
+    A sample more than ``reset_after_s`` *late* is usually the host's fault (a stall that
+    delivers a burst of old samples) and must not move the mapping; only when every sample
+    for ``late_persist_s`` of host time is that late (a device that rebooted and restarted
+    its clock near zero) does the mapping restart, from the least-late of those samples.
     """
 
     def __init__(self, window_s: float = 5.0, wrap_s: float | None = None,
-                 reset_after_s: float = 1.0) -> None:
+                 reset_after_s: float = 1.0, late_persist_s: float = 0.5) -> None:
         self.window_ns = int(window_s * 1e9)
         self.reset_after_ns = int(reset_after_s * 1e9)
+        self.late_persist_ns = int(late_persist_s * 1e9)
         self._unwrap = Unwrapper(wrap_s) if wrap_s else None
         # monotonic deque of (t_host_ns, offset_ns) with increasing offsets: the front is the minimum
         self._window: collections.deque[tuple[int, int]] = collections.deque()
+        # the current run of late samples: (host time of its first, (t_host_ns, offset_ns) of its least late)
+        self._late_run: tuple[int, tuple[int, int]] | None = None
         self.resets = 0
 
     def reset(self) -> None:
         self._window.clear()
+        self._late_run = None
         if self._unwrap is not None:
             self._unwrap.reset()
 
@@ -639,11 +745,25 @@ class DeviceClock:
         window = self._window
         if window:
             current = window[0][1]
-            # the sample arrived "before it was sent" (device jumped forward) or far later
-            # than any recent one (device jumped back): the clocks' relation changed
-            if offset < current - self.reset_after_ns or offset > current + self.reset_after_ns:
+            if offset < current - self.reset_after_ns:
+                # arrived "before it was sent": the device clock jumped forward
                 window.clear()
+                self._late_run = None
                 self.resets += 1
+            elif offset > current + self.reset_after_ns:
+                run = self._late_run
+                if run is None:
+                    run = self._late_run = (t_host_ns, (t_host_ns, offset))
+                elif offset < run[1][1]:
+                    run = self._late_run = (run[0], (t_host_ns, offset))
+                if t_host_ns - run[0] >= self.late_persist_ns:
+                    # late for long enough that it is the device clock, not a host stall
+                    window.clear()
+                    window.append(run[1])
+                    self._late_run = None
+                    self.resets += 1
+            else:
+                self._late_run = None
         while window and window[-1][1] >= offset:
             window.pop()
         window.append((t_host_ns, offset))

@@ -185,7 +185,15 @@ class TakeWriter:
     As a sink: ``source.add_sink(writer)`` to start, ``source.remove_sink(writer)`` and then
     ``writer.close()`` to stop (appending to a closed writer raises ``ValueError``). The file
     is created exclusively unless ``overwrite=True``: a take is never silently replaced.
+
+    At most ``max_streams`` (source, channel) streams are defined: a sender cycling names
+    (a hostile or broken VMC client) must not exhaust the 65,536 stream ids and make the
+    sink raise. Samples of streams beyond the cap are refused -- counted in
+    ``samples_refused`` / ``streams_refused_warnings``, logged once and noted in the file as a
+    ``{"event": "streams_refused"}`` record -- while the known streams keep recording.
     """
+
+    max_streams = 4096
 
     def __init__(self, path: str | os.PathLike[str], sources: Iterable[Any] = (),
                  metadata: dict[str, Any] | None = None, *, overwrite: bool = False,
@@ -198,6 +206,7 @@ class TakeWriter:
         self._dirty = False
         self._closed = False
         self.samples_written = 0
+        self.samples_refused = 0  # samples of new streams refused past max_streams
         descriptions = [s.describe() if hasattr(s, "describe") else dict(s) for s in sources]
         header = {
             "format": "demoblend-take",
@@ -232,8 +241,9 @@ class TakeWriter:
             chunks = []
             if stream_id is None:
                 stream_id = len(self._streams)
-                if stream_id > 0xFFFF:
-                    raise ValueError(f"take file {self.path}: more than 65536 channels")
+                if stream_id >= min(self.max_streams, 0x10000):
+                    self._refuse(sample)
+                    return
                 self._streams[key] = stream_id
                 src, chan = _encode_text(sample.source), _encode_text(sample.channel)
                 chunks.append(_record(TAG_STREAM, b"".join(
@@ -244,6 +254,18 @@ class TakeWriter:
             self._dirty = True
 
     __call__ = append
+
+    def _refuse(self, sample: Sample) -> None:
+        """A sample of one stream too many (the lock is held)."""
+        self.samples_refused += 1
+        if self.samples_refused == 1:
+            log.warning("take file %s: more than %d channels (the newest, %s/%s, is not recorded; "
+                        "further refusals are counted in samples_refused)", self.path, len(self._streams),
+                        sample.source, sample.channel)
+            note = {"event": "streams_refused", "max_streams": len(self._streams),
+                    "first": [sample.source, sample.channel]}
+            self._file.write(_record(TAG_EVENT, json.dumps(note, ensure_ascii=False).encode("utf-8")))
+            self._dirty = True
 
     def extend(self, samples: Iterable[Sample]) -> None:
         for sample in samples:
@@ -403,7 +425,8 @@ def parse_take(data: bytes, name: str = "<bytes>") -> Take:
                                          f"read {len(samples)}")
             else:
                 take.warnings.append(f"{name}: skipped unknown record {tag!r} at byte {offset}")
-        except (ValueError, KeyError, struct.error, UnicodeDecodeError, IndexError) as exc:
+        except (ValueError, KeyError, struct.error, UnicodeDecodeError, IndexError, RecursionError) as exc:
+            # RecursionError: JSON nested deeper than the interpreter's stack (a crafted file)
             take.warnings.append(f"{name}: unreadable record {tag!r} at byte {offset} ({exc}); "
                                  f"kept {len(samples)} samples before it")
             break

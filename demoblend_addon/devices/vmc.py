@@ -39,12 +39,17 @@ every sample is recorded and the UI can list what was seen (``VMCSource.seen_nam
 
 from __future__ import annotations
 
+import collections
 import fnmatch
 import logging
 import socket
+import threading
 import time
+import types
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from ._quat import quat_multiply, quat_rotate
 from .osc import OscMessage, parse_packet
 from .sample import FLAG_UNTRACKED, Kind, Sample
 from .source import DeviceClock, FatalSourceError, ThreadedSource
@@ -110,57 +115,78 @@ def unity_to_blender_quaternion(x: float, y: float, z: float, w: float) -> tuple
     return (w, x, z, -y + 0.0)
 
 
-def _qmul(a: tuple, b: tuple) -> tuple:
-    """Hamilton product of (x, y, z, w) quaternions (Unity order, used before conversion)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _qrotate(q: tuple, v: tuple) -> tuple:
-    x, y, z, w = q
-    vx, vy, vz = v
-    # v + 2w(q x v) + 2 q x (q x v)
-    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
-    cx2, cy2, cz2 = y * cz - z * cy, z * cx - x * cz, x * cy - y * cx
-    return (vx + 2 * (w * cx + cx2), vy + 2 * (w * cy + cy2), vz + 2 * (w * cz + cz2))
-
-
 def _unity_pose_to_blender(pos: tuple, quat: tuple) -> tuple:
+    """A Unity pose, quaternion (x, y, z, w) as sent, as Blender (px, py, pz, qw, qx, qy, qz)."""
     return unity_to_blender_position(*pos) + unity_to_blender_quaternion(*quat)
+
+
+def _unity_wxyz_pose_to_blender(pos: tuple, quat: tuple) -> tuple:
+    """The same for a Unity-axes quaternion already in (w, x, y, z) order (world chaining)."""
+    w, x, y, z = quat
+    return unity_to_blender_position(*pos) + unity_to_blender_quaternion(x, y, z, w)
+
+
+@dataclass(frozen=True)
+class _MappingState:
+    """A mapping and the name cache computed from it: swapped together in one assignment,
+    so a reader thread never caches a name under a mapping that was already replaced."""
+
+    mapping: Mapping[str, str]
+    cache: collections.OrderedDict = field(default_factory=collections.OrderedDict)
 
 
 class VmcDecoder:
     """Turns VMC packets into Samples; pure (no I/O), keeps the little state VMC needs:
-    the bones' last local poses (for world chaining), the /OK status, name mapping cache."""
+    the bones' last local poses (for world chaining), the /OK status, name mapping cache.
+
+    Names come from the network, so everything kept per name is bounded: the channel cache
+    is an LRU of ``max_names`` entries, ``seen_names`` and the bones chained for world poses
+    stop growing at ``max_names`` (what is refused is counted in ``names_refused``).
+    """
+
+    max_names = 1024
 
     def __init__(self, source: str = "vmc", mapping: Mapping[str, str] | None = None,
                  bone_space: str = "world", clock: DeviceClock | None = None) -> None:
         if bone_space not in ("world", "local"):
             raise ValueError(f"bone_space must be 'world' or 'local', not {bone_space!r}")
         self.source = source
-        self.mapping = dict(DEFAULT_MAPPING if mapping is None else mapping)
+        self._mapping_state = _MappingState(
+            types.MappingProxyType(dict(DEFAULT_MAPPING if mapping is None else mapping)))
         self.bone_space = bone_space
         self.clock = clock
         self.malformed = 0
         self.ignored = 0
         self.packets = 0
+        self.names_refused = 0  # names not remembered (seen_names or bones) because the cap was reached
         self.status: dict[str, int] = {}
-        self.seen_names: set[str] = set()
-        self._channel_cache: dict[str, str] = {}
-        self._local: dict[str, tuple[tuple, tuple]] = {}   # bone -> (unity pos, unity quat)
-        self._root: tuple[tuple, tuple] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        self._seen_lock = threading.Lock()
+        self._seen_names: set[str] = set()
+        # bone -> (unity pos, unity-axes quat in (w, x, y, z) order, for `_quat`)
+        self._local: dict[str, tuple[tuple, tuple]] = {}
+        self._root: tuple[tuple, tuple] = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+    @property
+    def mapping(self) -> Mapping[str, str]:
+        """The current name -> body part mapping (read-only; change it with set_mapping)."""
+        return self._mapping_state.mapping
+
+    @property
+    def seen_names(self) -> frozenset[str]:
+        """Every prefixed name seen (up to ``max_names``), for the UI's mapping list."""
+        with self._seen_lock:
+            return frozenset(self._seen_names)
 
     def channel_for(self, prefixed: str) -> str:
         """The body part a ``kind:name`` maps to, or the prefixed name itself."""
-        channel = self._channel_cache.get(prefixed)
+        state = self._mapping_state  # read once: a concurrent set_mapping swaps in a new pair
+        cache = state.cache
+        channel = cache.get(prefixed)
         if channel is not None:
+            cache.move_to_end(prefixed)
             return channel
         bare = prefixed.split(":", 1)[1]
-        mapping = self.mapping
+        mapping = state.mapping
         channel = mapping.get(bare) or mapping.get(prefixed)
         if channel is None:
             for pattern, part in mapping.items():
@@ -169,13 +195,27 @@ class VmcDecoder:
                     channel = part
                     break
         channel = channel or prefixed
-        self._channel_cache[prefixed] = channel
-        self.seen_names.add(prefixed)
+        if len(cache) >= self.max_names:
+            cache.popitem(last=False)
+        cache[prefixed] = channel
+        self._note_seen(prefixed)
         return channel
 
+    def _note_seen(self, prefixed: str) -> None:
+        with self._seen_lock:
+            if prefixed in self._seen_names:
+                return
+            if len(self._seen_names) >= self.max_names:
+                self.names_refused += 1
+                if self.names_refused == 1:
+                    log.warning("%s: more than %d distinct VMC names; further new names are not listed "
+                                "(counted in names_refused)", self.source, self.max_names)
+                return
+            self._seen_names.add(prefixed)
+
     def set_mapping(self, mapping: Mapping[str, str]) -> None:
-        self.mapping = dict(mapping)
-        self._channel_cache.clear()
+        """Replace the mapping (any thread): the mapping and an empty cache in one assignment."""
+        self._mapping_state = _MappingState(types.MappingProxyType(dict(mapping)))
 
     def decode(self, data: bytes, t_host_ns: int) -> list[Sample]:
         """Samples of one UDP datagram. Bad packets and messages are counted, never raised."""
@@ -201,7 +241,10 @@ class VmcDecoder:
                 if pose is None:
                     continue
                 name, pos, quat = pose
-                self._local[name] = (pos, quat)
+                if name not in self._local and len(self._local) >= self.max_names:
+                    self.names_refused += 1  # a sender cycling bone names: do not chain them all
+                    continue
+                self._local[name] = (pos, (quat[3], quat[0], quat[1], quat[2]))
                 if self.bone_space == "local":
                     out.append(self._sample("bone:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
                                             flags))
@@ -219,7 +262,7 @@ class VmcDecoder:
                 if pose is None:
                     continue
                 name, pos, quat = pose
-                self._root = (pos, quat)
+                self._root = (pos, (quat[3], quat[0], quat[1], quat[2]))
                 out.append(self._sample("root:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
                                         flags))
             elif address == "/VMC/Ext/OK":
@@ -232,8 +275,8 @@ class VmcDecoder:
             world = self._world_poses()
             for name in bones:
                 pos, quat = world[name]
-                out.append(self._sample("bone:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
-                                        flags))
+                out.append(self._sample("bone:" + name, t_host_ns, t_device,
+                                        _unity_wxyz_pose_to_blender(pos, quat), flags))
         return out
 
     def _sample(self, prefixed: str, t_host_ns: int, t_device: float | None, data: tuple, flags: int) -> Sample:
@@ -270,8 +313,8 @@ class VmcDecoder:
                     break
             ppos, pquat = parent_pose
             lpos, lquat = local[name]
-            offset = _qrotate(pquat, lpos)
-            result = ((ppos[0] + offset[0], ppos[1] + offset[1], ppos[2] + offset[2]), _qmul(pquat, lquat))
+            offset = quat_rotate(pquat, lpos)
+            result = ((ppos[0] + offset[0], ppos[1] + offset[1], ppos[2] + offset[2]), quat_multiply(pquat, lquat))
             world[name] = result
             return result
 
@@ -293,6 +336,7 @@ class VMCSource(ThreadedSource):
     expected_period_s = 1 / 30   # senders run at 30-120 Hz: STALE after 100 ms of silence
     read_timeout_s = 0.05
     max_datagram = 65536
+    max_senders = 16
 
     def __init__(self, name: str = "vmc", *, address: str = DEFAULT_ADDRESS, port: int = DEFAULT_PORT,
                  mapping: Mapping[str, str] | None = None, bone_space: str = "world",
@@ -302,8 +346,10 @@ class VMCSource(ThreadedSource):
         self.port = port
         self.decoder = VmcDecoder(name, mapping, bone_space, None)
         self.use_device_clock = use_device_clock
-        # one clock per sender: two apps streaming to one port have unrelated clocks
-        self._clocks: dict[Any, DeviceClock] = {}
+        # one clock per sender: two apps streaming to one port have unrelated clocks; an LRU
+        # of max_senders, so datagrams from ever-new addresses cannot grow it without bound
+        self._clocks: collections.OrderedDict[Any, DeviceClock] = collections.OrderedDict()
+        self.senders_evicted = 0
         self._socket: socket.socket | None = None
 
     def settings(self) -> dict[str, Any]:
@@ -372,9 +418,15 @@ class VMCSource(ThreadedSource):
         t_host_ns = time.monotonic_ns()
         decoder = self.decoder
         if self.use_device_clock:
-            clock = self._clocks.get(sender)
+            clocks = self._clocks
+            clock = clocks.get(sender)
             if clock is None:
-                clock = self._clocks[sender] = DeviceClock()
+                if len(clocks) >= self.max_senders:
+                    clocks.popitem(last=False)
+                    self.senders_evicted += 1
+                clock = clocks[sender] = DeviceClock()
+            else:
+                clocks.move_to_end(sender)
             decoder.clock = clock
         before = decoder.malformed
         samples = decoder.decode(data, t_host_ns)

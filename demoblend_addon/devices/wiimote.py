@@ -458,9 +458,15 @@ def find_wiimotes(hid_module: Any = None) -> list[dict]:
 # ---------------------------------------------------------------------------------------
 # Output commands accepted by WiiMoteSource.send().
 
+# State commands (LEDs, rumble on/off) declare a `coalesce_key`: a newer one replaces a
+# queued one, so a backlog (the controller was away) never replays stale states. A pulse
+# expires when it is still queued after its own length: late haptic feedback is wrong.
+
 @dataclass(frozen=True, slots=True)
 class SetLeds:
     leds: int  # LED1..LED4 bits (0x10..0x80), or 1..4 for a single LED
+
+    coalesce_key = "leds"
 
     def mask(self) -> int:
         return (0x10 << (self.leds - 1)) if 1 <= self.leds <= 4 else self.leds & 0xF0
@@ -470,15 +476,21 @@ class SetLeds:
 class Rumble:
     on: bool
 
+    coalesce_key = "rumble"
+
 
 @dataclass(frozen=True, slots=True)
 class RumblePulse:
     duration_s: float | None = None  # None: the source's pulse_s
 
+    @property
+    def expires_after_s(self) -> float | None:
+        return self.duration_s  # None: the source's pulse_s (WiiMoteSource._command_expiry_s)
+
 
 @dataclass(frozen=True, slots=True)
 class RequestStatus:
-    pass
+    coalesce_key = "status"
 
 
 class WiiMoteSource(ThreadedSource):
@@ -488,6 +500,7 @@ class WiiMoteSource(ThreadedSource):
     expected_period_s = 0.01   # continuous reporting: ~100 reports/s
     watchdog_s: float | None = 3.0
     min_write_interval_s = 0.010
+    records_own_writes = True  # `_output` stamps every report (init, rumble, mode re-sends)
     read_size = 64
     max_reports_per_read = 32
     #: silent this long (e.g. Linux hid-wiimote pushed its own buttons-only mode): send the
@@ -529,6 +542,11 @@ class WiiMoteSource(ThreadedSource):
     @property
     def rumbling(self) -> bool:
         return self._rumble_sent
+
+    def _command_expiry_s(self, command: Any) -> float | None:
+        if isinstance(command, RumblePulse):
+            return command.duration_s if command.duration_s is not None else self.pulse_s
+        return super()._command_expiry_s(command)
 
     def settings(self) -> dict[str, Any]:
         info = self.device_info or {}
@@ -581,29 +599,33 @@ class WiiMoteSource(ThreadedSource):
 
     # ----- output ------------------------------------------------------------------------
     def _output(self, report: bytes, adapter: HidAdapter | None = None) -> None:
-        """Write one output report, rumble bit ORed in, at least 10 ms after the last one."""
+        """Write one output report, rumble bit ORed in, at least 10 ms after the last one
+        (on the source's clock; every write is stamped in `write_log`)."""
         adapter = adapter or self._adapter
         if adapter is None:
             raise TransportLost(f"{self.name}: device is not open")
-        wait = self._last_write + self.min_write_interval_s - time.monotonic()
-        if wait > 0:
+        while (wait := self._last_write + self.min_write_interval_s - self.clock()) > 0:
             time.sleep(wait)
-        adapter.write(with_rumble(report, self._rumble_sent))
-        self._last_write = time.monotonic()
+        report = with_rumble(report, self._rumble_sent)
+        adapter.write(report)
+        self._record_write(report)
 
     def _send_reporting_mode(self) -> None:
         self._output(reporting_mode_report(self.reporting_mode, continuous=True))
 
-    def _update_rumble(self, now: float) -> None:
+    def _update_rumble(self, now: float) -> bool:
+        """Switch the motor to what the hold and the pulse want; True when it wrote."""
         wanted = self._rumble_hold or now < self._pulse_until
-        if wanted != self._rumble_sent:
-            if not wanted:
-                self._last_pulse_end = now
-            self._rumble_sent = wanted
-            self._output(bytes([OUT_RUMBLE, 0x01 if wanted else 0x00]))
+        if wanted == self._rumble_sent:
+            return False
+        self._rumble_sent = wanted
+        self._output(bytes([OUT_RUMBLE, 0x01 if wanted else 0x00]))
+        if not wanted:
+            self._last_pulse_end = self._last_write  # the gap counts from when the motor stopped
+        return True
 
     def _write(self, command: Any) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if isinstance(command, SetLeds):
             self.leds = command.mask()
             self._output(leds_report(self.leds))
@@ -614,8 +636,10 @@ class WiiMoteSource(ThreadedSource):
             if now < self._pulse_until or now - self._last_pulse_end < self.min_pulse_gap_s:
                 self.pulses_suppressed += 1  # too soon after the last one: feedback would blur
                 return
-            self._pulse_until = now + (command.duration_s if command.duration_s is not None else self.pulse_s)
-            self._update_rumble(now)
+            duration = command.duration_s if command.duration_s is not None else self.pulse_s
+            self._pulse_until = now + duration
+            if self._update_rumble(now):
+                self._pulse_until = self._last_write + duration  # the pulse lasts from when the motor started
         elif isinstance(command, RequestStatus):
             self._output(bytes([OUT_STATUS_REQUEST, 0x00]))
         elif isinstance(command, (bytes, bytearray)):
@@ -628,7 +652,7 @@ class WiiMoteSource(ThreadedSource):
         adapter = self._adapter
         if adapter is None:
             raise TransportLost(f"{self.name}: device is not open")
-        now = time.monotonic()
+        now = self.clock()
         if self._pulse_until and now >= self._pulse_until:
             self._pulse_until = 0.0
             self._update_rumble(now)

@@ -238,3 +238,40 @@ def test_heading_reset_from_corrected_output_is_idempotent():
     corrected = calibration.apply("spine", raw, 5.0)
     calibration.reset_heading(corrected, forward_yaw=0.2, already_corrected=True)
     assert mdv1.heading_of(calibration.apply("spine", raw, 5.0)) == pytest.approx(0.2, abs=1e-9)
+
+
+glove_frames = st.builds(mdv1.GloveFrame, st.integers(0, 1), st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF),
+                         st.lists(st.integers(0, 0xFFFF), min_size=1, max_size=10).map(tuple))
+
+
+@given(st.lists(st.one_of(glove_frames, frames), min_size=1, max_size=8), st.binary(max_size=64))
+@settings(max_examples=200, deadline=None)
+def test_incomplete_glove_calibration_never_raises_and_leaves_values_raw(stream, noise):
+    from demoblend_addon.devices.glove import FingerCalibration
+    # open hand captured, fist not yet (the user is half-way through calibrating)
+    half = FingerCalibration(open_values=[100.0] * 10)
+    fist_only = FingerCalibration(fist_values=[900.0] * 10)
+    parser = mdv1.Mdv1Parser(glove_calibrations={"glove.L": half, "glove.R": fist_only})
+    wire = noise + b"\x00" + b"".join(mdv1.encode(frame) for frame in stream)
+    samples = parser.feed(wire, 0)
+    gloves = [s for s in samples if s.channel in ("glove.L", "glove.R")]
+    expected = [f for f in stream if isinstance(f, mdv1.GloveFrame)]
+    intact = gloves[len(gloves) - len(expected):]  # after whatever the noise happened to hold
+    assert [s.data for s in intact] == [tuple(float(v) for v in f.values) for f in expected]
+    assert all(s.flags & FLAG_UNCALIBRATED for s in intact)
+    pieces = [p for p in (noise + b"\x00").split(b"\x00")[:-1] if p]
+    assert parser.stats.frames + parser.stats.malformed == len(pieces) + len(stream)
+
+
+def test_a_calibration_that_refuses_a_frame_is_counted_not_raised():
+    from demoblend_addon.devices.glove import GloveError
+
+    class Broken:
+        complete = True
+
+        def normalise(self, values):
+            raise GloveError("calibration was replaced mid-frame")
+
+    parser = mdv1.Mdv1Parser(glove_calibrations={"glove.R": Broken()})
+    (sample,) = parser.feed(mdv1.encode(mdv1.GloveFrame(1, 0, 0, (5, 6))), 0)
+    assert sample.data == (5.0, 6.0) and sample.flags & FLAG_UNCALIBRATED

@@ -220,6 +220,56 @@ def test_mapping_exact_prefixed_wildcard_and_unmapped():
     assert "controller:CTL-3" in decoder.seen_names
 
 
+def test_set_mapping_racing_a_lookup_never_leaves_a_stale_cache(monkeypatch):
+    # The reader thread is inside channel_for (matching a wildcard under the old mapping)
+    # when the main thread calls set_mapping: simulated deterministically by switching the
+    # mapping from inside the pattern match.
+    from demoblend_addon.devices import vmc
+    decoder = VmcDecoder(mapping={"tracker:*": "hand.L"})
+    real_fnmatchcase = vmc.fnmatch.fnmatchcase
+    switched = []
+
+    def racing_fnmatchcase(name, pattern):
+        if not switched:
+            switched.append(True)
+            decoder.set_mapping({"tracker:*": "hand.R"})
+        return real_fnmatchcase(name, pattern)
+
+    monkeypatch.setattr(vmc.fnmatch, "fnmatchcase", racing_fnmatchcase)
+    assert decoder.channel_for("tracker:T1") == "hand.L"  # this one lookup used the old mapping
+    monkeypatch.setattr(vmc.fnmatch, "fnmatchcase", real_fnmatchcase)
+    assert decoder.channel_for("tracker:T1") == "hand.R"  # and nothing stale was cached
+    assert dict(decoder.mapping) == {"tracker:*": "hand.R"}
+
+
+def test_names_from_the_network_are_bounded():
+    decoder = VmcDecoder()
+    decoder.max_names = 8
+    pose = (0.0,) * 6 + (1.0,)
+    for i in range(50):
+        packet = osc.encode_bundle([osc.encode_message("/VMC/Ext/Tra/Pos", f"T{i}", *pose),
+                                    bone(f"Bone{i}", (0, 0, 0), (0, 0, 0, 1))])
+        samples = decoder.decode(packet, 0)
+        assert [s.channel for s in samples] == [f"tracker:T{i}"] + ([f"bone:Bone{i}"] if i < 8 else [])
+    assert len(decoder.seen_names) == 8
+    assert len(decoder._mapping_state.cache) == 8 and len(decoder._local) == 8
+    # the first 4 packets filled seen_names (a tracker and a bone each); then every new name is
+    # refused a listing (46 trackers, bones 4-7), and bones 8-49 are not chained at all
+    assert decoder.names_refused == (50 - 4) + (8 - 4) + (50 - 8)
+    # a name seen before is still mapped after the cache evicted it
+    assert decoder.channel_for("tracker:T0") == "tracker:T0"
+
+
+def test_per_sender_clocks_are_bounded():
+    src = VMCSource(port=0)
+    packet = osc.encode_bundle([osc.encode_message("/VMC/Ext/T", 1.0), VMC_VECTOR])
+    for i in range(40):
+        src._decode(packet, ("10.0.0.1", 1000 + i))
+    assert len(src._clocks) == src.max_senders
+    assert src.senders_evicted == 40 - src.max_senders
+    assert ("10.0.0.1", 1039) in src._clocks and ("10.0.0.1", 1000) not in src._clocks
+
+
 def test_bad_vmc_arguments_are_malformed():
     decoder = VmcDecoder()
     decoder.decode(osc.encode_message("/VMC/Ext/Bone/Pos", "Head", 1.0, 2.0), 0)

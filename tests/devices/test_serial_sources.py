@@ -15,7 +15,7 @@ import tty
 import pytest
 
 from demoblend_addon.devices import bno08x, glove, mdv1
-from demoblend_addon.devices.sample import Kind
+from demoblend_addon.devices.sample import FLAG_STALE, Kind
 from demoblend_addon.devices.serial_sources import (
     Bno08xRvcSource, CsvGloveSource, FiveDtGloveSource, VestSource,
 )
@@ -221,6 +221,41 @@ def test_bno08x_over_pty_with_port_callable(ptys):
         current[0].write(rvc(50))
         assert collect(source, lambda s: any(x.seq == 50 for x in s))
         assert source.stats.reconnects == 1 and source.stats.malformed == 0
+
+
+def test_bno08x_newest_only_drain_keeps_orientation_and_accel(ptys):
+    # one channel, two kinds per frame: a newest-only drain must keep the newest of each
+    pty = ptys()
+    source = fast(Bno08xRvcSource(port=pty.path, channel="head"))
+    source.expected_period_s = None  # no STALE hold: only the frames themselves are queued
+    with source:
+        assert source.wait_state(CONNECTED, 3)
+        pty.write(b"".join(rvc(i) for i in range(5)))
+        deadline = time.monotonic() + 3
+        while source.stats.received < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert source.stats.received == 10
+        got = source.drain(newest_only=True)
+    assert sorted((s.kind.value, s.seq) for s in got) == [("accel", 4), ("orientation", 4)]
+    assert source.stats.coalesced == 8
+    assert source.last_pose("head").kind is Kind.ORIENTATION
+    assert source.last_pose("head", kind=Kind.ACCEL).data == pytest.approx((0.015, -0.02, 1.0))
+
+
+def test_bno08x_stale_hold_republishes_orientation_and_accel(ptys):
+    pty = ptys()
+    source = fast(Bno08xRvcSource(port=pty.path, channel="head"))
+    with source:
+        assert source.wait_state(CONNECTED, 3)
+        pty.write(rvc(7))
+        assert source.wait_state([SourceState.STREAMING], 3)
+        assert source.wait_state([SourceState.STALE], 3)
+        samples = collect(source, lambda s: len([x for x in s if x.flags & FLAG_STALE]) >= 2)
+    live = {s.kind: s for s in samples if not s.flags & FLAG_STALE}
+    held = [s for s in samples if s.flags & FLAG_STALE]
+    assert sorted(s.kind.value for s in held) == ["accel", "orientation"]
+    for sample in held:  # the last value of each kind, not the accel twice
+        assert sample.data == live[sample.kind].data and sample.seq == 7
 
 
 # ----- 5DT glove -----------------------------------------------------------------------------

@@ -6,6 +6,7 @@ import random
 import socket
 import threading
 import time
+from dataclasses import dataclass
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -42,6 +43,43 @@ def test_newest_only_keeps_every_event_and_newest_pose_per_channel():
     got = src.drain(newest_only=True)
     assert [(s.channel, s.t_host_ns) for s in got] == [("buttons", 2), ("buttons", 4), ("head", 5), ("hand.R", 6)]
     assert src.stats.coalesced == 2
+
+
+def orientation(channel: str, i: int, source: str = "test") -> Sample:
+    return Sample(source, channel, i, None, i, Kind.ORIENTATION, (1.0, 0.0, 0.0, 0.0))
+
+
+def accel(channel: str, i: int, source: str = "test") -> Sample:
+    return Sample(source, channel, i, None, i, Kind.ACCEL, (0.0, 0.0, float(i)))
+
+
+def test_newest_only_keeps_the_newest_of_each_kind_on_a_channel():
+    src = Source("test")
+    src._publish([orientation("imu", 1), accel("imu", 1), orientation("imu", 2), accel("imu", 2),
+                  buttons(3)])
+    got = src.drain(newest_only=True)
+    assert [(s.kind, s.t_host_ns) for s in got] == [(Kind.ORIENTATION, 2), (Kind.ACCEL, 2), (Kind.BUTTONS, 3)]
+    assert src.stats.coalesced == 2
+
+
+def test_queue_compaction_keeps_each_kind():
+    src = Source("test")
+    src.max_pending_poses = 4
+    src._publish([sample for i in range(10) for sample in (orientation("imu", i), accel("imu", i))])
+    got = src.drain()  # one publish of 20 pose-like samples: compacted once, to the newest of each kind
+    assert [(s.kind, s.t_host_ns) for s in got] == [(Kind.ORIENTATION, 9), (Kind.ACCEL, 9)]
+    assert src.stats.coalesced == 18
+
+
+def test_last_pose_prefers_pose_or_orientation_and_takes_a_kind():
+    src = Source("test")
+    assert src.last_pose("imu") is None
+    src._publish([accel("imu", 1)])
+    assert src.last_pose("imu").kind is Kind.ACCEL  # nothing better on that channel
+    src._publish([orientation("imu", 2), accel("imu", 3)])
+    assert src.last_pose("imu").kind is Kind.ORIENTATION  # preferred over the newer accel
+    assert src.last_pose("imu", kind=Kind.ACCEL).t_host_ns == 3
+    assert src.last_pose("imu", kind=Kind.POSE) is None
 
 
 def test_undrained_queue_coalesces_poses_but_never_events():
@@ -161,6 +199,19 @@ class LineServer:
         self.drop()
 
 
+@dataclass(frozen=True)
+class Command:
+    """An output command of the line protocol declaring how the outbox treats it."""
+
+    data: bytes
+    key: str | None = None
+    expires_after_s: float | None = None
+
+    @property
+    def coalesce_key(self) -> str | None:
+        return self.key
+
+
 class LineSource(ThreadedSource):
     source_type = "line"
     expected_period_s = 0.02
@@ -175,7 +226,6 @@ class LineSource(ThreadedSource):
         self.buffer = b""
         self.connect_calls = 0
         self.backoffs: list[float] = []
-        self.write_times: list[float] = []
         self.history: list[SourceState] = []  # every state change, so short states are not missed
 
     def _set_state(self, state, reason):
@@ -214,9 +264,8 @@ class LineSource(ThreadedSource):
             out.append(Sample(self.name, parts[0], time.monotonic_ns(), None, None, kind, (float(parts[1]),)))
         return out
 
-    def _write(self, command: bytes) -> None:
-        self.write_times.append(time.monotonic())
-        self.sock.sendall(command)
+    def _write(self, command) -> None:
+        self.sock.sendall(command.data if isinstance(command, Command) else command)
 
     def _disconnect(self) -> None:
         if self.sock is not None:
@@ -313,16 +362,76 @@ def test_send_goes_through_the_outbox_in_the_io_thread(server, wait_until):
         assert src.stats.sent == 2
 
 
+class SteppingClock:
+    """An injected source clock: every reading advances it by `step` seconds (thread-safe),
+    so write spacing is checked on the source's own schedule, not on wall-clock timings."""
+
+    def __init__(self, step: float) -> None:
+        self.step = step
+        self.now = 1000.0
+        self.lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self.lock:
+            self.now += self.step
+            return self.now
+
+
 def test_min_write_interval_spaces_writes(server, wait_until):
     src = LineSource(server.port)
     src.min_write_interval_s = 0.03
+    src.clock = SteppingClock(0.004)
     with src:
         assert wait_until(lambda: server.hellos == 1)
         for i in range(3):
             src.send(b"X%d\n" % i)
         assert wait_until(lambda: b"X0\nX1\nX2\n" in bytes(server.received))
-    gaps = [b - a for a, b in zip(src.write_times, src.write_times[1:])]
-    assert len(gaps) == 2 and min(gaps) >= 0.03  # a lower bound the source guarantees
+    schedule = list(src.write_log)
+    assert [what for _, what in schedule] == [b"X0\n", b"X1\n", b"X2\n"]
+    gaps = [b - a for (a, _), (b, _) in zip(schedule, schedule[1:])]
+    assert min(gaps) >= 0.03  # on the source's clock: the spacing it guarantees
+
+
+def test_state_commands_coalesce_and_a_full_outbox_keeps_them():
+    src = Source("test")
+    src.send(Command(b"LED 1\n", key="leds"))
+    src.send(Command(b"RUMBLE 1\n", key="rumble"))
+    src.send(Command(b"LED 2\n", key="leds"))
+    src.send(Command(b"RUMBLE 0\n", key="rumble"))
+    assert [src._pop_command().data for _ in range(2)] == [b"LED 2\n", b"RUMBLE 0\n"]
+    assert src._pop_command() is None and src.stats.send_coalesced == 2
+    # a full outbox drops the oldest one-shot command, never the pending state
+    src.send(Command(b"RUMBLE 0\n", key="rumble"))
+    for i in range(src.outbox_maxlen):
+        src.send(b"X%d" % i)
+    assert src.stats.send_dropped == 1
+    assert src._pop_command().data == b"RUMBLE 0\n"
+    assert src._pop_command() == b"X1"
+
+
+def test_expired_one_shot_commands_are_dropped_when_popped():
+    src = Source("test")
+    clock = SteppingClock(0.0)
+    src.clock = clock
+    src.send(Command(b"PULSE\n", expires_after_s=0.1))
+    src.send(b"KEEP\n")
+    clock.now += 0.2  # the device was away longer than the pulse lasts
+    src.send(Command(b"PULSE 2\n", expires_after_s=0.1))
+    assert src._pop_command() == b"KEEP\n"
+    assert src._pop_command().data == b"PULSE 2\n"
+    assert src.stats.send_expired == 1
+
+
+def test_queued_while_disconnected_only_newest_state_is_written(server, wait_until):
+    src = LineSource(server.port)
+    src.send(Command(b"RUMBLE 1\n", key="rumble"))
+    src.send(Command(b"PULSE\n", expires_after_s=0.0))
+    src.send(Command(b"RUMBLE 0\n", key="rumble"))
+    time.sleep(0.01)  # the zero-length pulse is stale by the time the source connects
+    with src:
+        assert wait_until(lambda: src.stats.sent == 1 and src.stats.send_expired == 1)
+        assert wait_until(lambda: b"RUMBLE 0\n" in bytes(server.received))
+    assert b"RUMBLE 1" not in bytes(server.received) and b"PULSE" not in bytes(server.received)
 
 
 def test_unexpected_exception_is_an_error_then_retried(server, wait_until):
@@ -396,17 +505,66 @@ def test_device_clock_removes_jitter():
     assert max(abs(e) for e in errors) < 200_000  # jitter of 8 ms becomes < 0.2 ms
 
 
-def test_device_clock_follows_drift_and_resets_on_jump():
+def test_device_clock_follows_drift():
     clock = DeviceClock(window_s=1.0, reset_after_s=0.5)
     for i in range(500):  # 100 ppm drift
         t_dev = i * 0.01
         host = int(t_dev * 1.0001 * 1e9) + 10**9
         mapped = clock.to_host_ns(t_dev, host)
     assert abs(mapped - host) < 150_000  # lags by at most window x drift
-    # the device rebooted: its clock restarts at 0 while host time goes on
-    mapped = clock.to_host_ns(0.0, host + 10_000_000)
+    assert clock.resets == 0
+
+
+def steady(clock, t_dev0, host0, n, period=0.01):
+    """Feed n on-time samples; returns the last (t_dev, host, mapped)."""
+    for i in range(n):
+        t_dev = t_dev0 + i * period
+        host = host0 + int(i * period * 1e9)
+        mapped = clock.to_host_ns(t_dev, host)
+    return t_dev, host, mapped
+
+
+def test_device_clock_resets_at_once_when_a_sample_arrives_before_it_was_sent():
+    clock = DeviceClock(window_s=1.0, reset_after_s=1.0)
+    _, host, _ = steady(clock, 0.0, 10**12, 100)
+    # the device clock jumped 30 s forward: by the old mapping this sample is from the future
+    mapped = clock.to_host_ns(31.0, host + 10_000_000)
     assert clock.resets == 1
     assert mapped == host + 10_000_000
+
+
+def test_device_clock_survives_a_host_stall():
+    clock = DeviceClock(window_s=5.0, reset_after_s=1.0, late_persist_s=0.5)
+    host0 = 10**12
+    t_dev, host, _ = steady(clock, 0.0, host0, 200)
+    offset = clock.offset_ns
+    # the host stalls for 2 s; the device's samples queue up and arrive in a burst
+    stall_end = host + 2_000_000_000
+    mapped = []
+    for i in range(1, 201):
+        sent = t_dev + i * 0.01
+        arrival = max(stall_end + i * 200_000, host0 + int(sent * 1e9))  # the burst drains fast
+        mapped.append(clock.to_host_ns(sent, arrival) - (int(round(sent * 1e9)) + offset))
+    assert clock.resets == 0
+    assert clock.offset_ns == offset
+    assert max(abs(m) for m in mapped) == 0  # every sample keeps its send time
+
+
+def test_device_clock_resets_when_it_stays_late_after_a_device_reboot():
+    clock = DeviceClock(window_s=5.0, reset_after_s=1.0, late_persist_s=0.5)
+    host0 = 10**12
+    _, host, _ = steady(clock, 100.0, host0, 200)
+    # the device rebooted: its clock restarts near 0 while host time goes on
+    resets_at = None
+    for i in range(100):
+        t_dev = i * 0.01
+        arrival = host + 10_000_000 + int(i * 0.01 * 1e9)
+        mapped = clock.to_host_ns(t_dev, arrival)
+        if clock.resets and resets_at is None:
+            resets_at = i
+    assert clock.resets == 1
+    assert resets_at * 0.01 == pytest.approx(0.5, abs=0.011)  # after it stayed late for 0.5 s
+    assert mapped == arrival  # the new relation: on-time samples map to their arrival
 
 
 def test_device_clock_unwraps_a_wrapping_counter():

@@ -149,6 +149,38 @@ def test_unknown_record_tags_are_skipped(tmp_path):
     assert any("unknown record" in w for w in take.warnings)
 
 
+def test_deeply_nested_json_with_a_valid_crc_stops_the_read_with_a_warning(tmp_path):
+    import zlib
+    tag = b"J"
+    data = write_take(tmp_path / "n.dbtake", some_samples())
+    body = b"[" * 200_000 + b"]" * 200_000  # valid JSON, deeper than any interpreter stack
+    head = struct.pack("<cI", tag, len(body))
+    crafted = head + body + struct.pack("<I", zlib.crc32(body, zlib.crc32(head)))
+    offset = len(data) - 17
+    take = parse_take(data[:offset] + crafted + data[offset:], "n.dbtake")
+    assert take.samples == some_samples()
+    assert not take.complete
+    assert any(f"n.dbtake: unreadable record {tag!r} at byte {offset}" in w for w in take.warnings)
+
+
+def test_a_sender_cycling_names_cannot_exhaust_the_stream_ids(tmp_path):
+    path = tmp_path / "many.dbtake"
+    writer = TakeWriter(path, fsync=False)
+    writer.max_streams = 16
+    known = Sample("vmc", "hand.R", 1, None, None, Kind.POSE, (0.0,) * 7)
+    with writer:
+        writer.append(known)
+        for i in range(100):
+            writer.append(Sample("vmc", f"tracker:spoof{i}", 2 + i, None, None, Kind.POSE, (0.0,) * 7))
+        writer.append(known)  # a known stream still records past the cap
+    assert writer.samples_refused == 100 - 15
+    take = read_take(path)
+    assert take.warnings == [] and take.complete
+    assert len(take.channels()) == 16 and take.samples[-1] == known
+    (note,) = [e for e in take.events if e.get("event") == "streams_refused"]
+    assert note["max_streams"] == 16 and note["first"] == ["vmc", "tracker:spoof15"]
+
+
 def test_header_is_plain_json(tmp_path):
     data = write_take(tmp_path / "h.dbtake", some_samples())
     assert data.startswith(MAGIC)

@@ -124,23 +124,66 @@ def test_truncation_at_every_offset():
         assert messages == full[:len(messages)]
 
 
+def frame_bounds(messages: list) -> list[int]:
+    """Byte offsets at which each framed message starts (and the end), from its payload size."""
+    bounds = [0]
+    for message in messages:
+        bounds.append(bounds[-1] + 24 + (len(message.payload) + 7) // 8 * 8)
+    return bounds
+
+
 @settings(max_examples=400, deadline=None)
 @given(st.binary(max_size=400))
-def test_random_bytes_never_raise(data):
+def test_random_bytes_are_framed_or_counted_as_a_desync(data):
     parser = VrpnStreamParser()
     decoder = VrpnTrackerDecoder("Tracker0", "v")
-    decoder.decode(parser.feed(data), 0)
-    decoder.decode(parser.feed(server_stream()), 0)
+    messages = parser.feed(data)
+    decoder.decode(messages, 0)
+    assert parser.malformed == (1 if parser.desynced else 0)  # a desync is counted, once
+    if parser.desynced:
+        # unframeable: nothing more comes out until the connection is reset ...
+        assert parser.feed(server_stream()) == []
+        # ... and after the reset the server's stream decodes exactly as a clean one
+        recovered = VrpnTrackerDecoder("Tracker0", "v").decode(VrpnStreamParser().feed(server_stream()), 0)
+        assert [(x.channel, x.data) for x in recovered] == [("sensor0", (1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0))]
+    else:
+        # every byte is accounted for: in a framed message or waiting for the rest of one
+        assert frame_bounds(messages)[-1] + len(parser._buffer) == len(data)
+        assert len(parser._buffer) < 24 or struct.unpack_from(">I", parser._buffer)[0] > len(parser._buffer) - 7
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.integers(0, 400), st.binary(min_size=1, max_size=8))
-def test_damaged_stream_never_raises(offset, noise):
-    data = bytearray(server_stream())
-    offset = min(offset, len(data) - 1)
-    data[offset:offset + len(noise)] = noise
-    decoder = VrpnTrackerDecoder("Tracker0", "v")
-    decoder.decode(VrpnStreamParser().feed(bytes(data)), 0)
+def test_damage_spoils_only_the_frames_it_hits(offset, noise):
+    clean_bytes = server_stream(sensors=[(s, (s, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)) for s in range(3)])
+    clean = VrpnStreamParser().feed(clean_bytes)
+    bounds = frame_bounds(clean)
+    assert bounds[-1] == len(clean_bytes)
+    offset = min(offset, len(clean_bytes) - 1)
+    damaged = bytearray(clean_bytes)
+    damaged[offset:offset + len(noise)] = noise[:len(clean_bytes) - offset]
+    end = offset + len(noise[:len(clean_bytes) - offset])  # damage covers [offset, end)
+    first_hit = max(i for i in range(len(clean)) if bounds[i] <= offset)
+    last_hit = max(i for i in range(len(clean)) if bounds[i] < end)
+    parser = VrpnStreamParser()
+    got = parser.feed(bytes(damaged))
+    assert parser.malformed == (1 if parser.desynced else 0)
+    # every frame before the damage is intact and decodes exactly as in the clean stream
+    assert got[:first_hit] == clean[:first_hit]
+    decoder, reference = VrpnTrackerDecoder("Tracker0", "v"), VrpnTrackerDecoder("Tracker0", "v")
+    assert decoder.decode(got[:first_hit], 0) == reference.decode(clean[:first_hit], 0)
+    length_hit = any(offset < bounds[i] + 4 and bounds[i] < end for i in range(first_hit, last_hit + 1))
+    if not length_hit:
+        # the framing survived: the damaged frames are replaced one for one, the rest intact
+        assert not parser.desynced and len(got) == len(clean)
+        assert got[last_hit + 1:] == clean[last_hit + 1:]
+        system = (SENDER_DESCRIPTION, TYPE_DESCRIPTION, DISCONNECT_MESSAGE)
+        hit = list(zip(got[first_hit:last_hit + 1], clean[first_hit:last_hit + 1]))
+        if not any(g.type in system or c.type in system for g, c in hit):
+            # no name table was touched: every sample after the damage decodes as in the clean stream
+            decoder.decode(got[first_hit:last_hit + 1], 0)
+            reference.decode(clean[first_hit:last_hit + 1], 0)
+            assert decoder.decode(got[last_hit + 1:], 0) == reference.decode(clean[last_hit + 1:], 0)
 
 
 @pytest.mark.parametrize("spec,expected", [

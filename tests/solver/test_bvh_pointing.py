@@ -144,3 +144,70 @@ def test_chain_blend_matches_full_fk_on_the_bvh_rig(takes, cluster):
         pos, rot = world_pose(sk, pose, root)
         assert np.allclose(world[0, b, 0], pos[tip] + quat.rotate(rot[tip], [0.01, 0.0, 0.0]), atol=1e-12)
         assert np.allclose(world[0, b, 1], quat.rotate(rot[tip], axis), atol=1e-12)
+
+
+SMALL_BVH = """HIERARCHY
+ROOT hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT arm
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 5 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.04
+0 90 0 0 0 0 10 0 0
+1 90 0 0 5 0 20 0 0
+"""
+
+
+def test_small_bvh_parses():
+    motion = parse_bvh(SMALL_BVH, source="small.bvh")
+    assert motion.n_frames == 2 and motion.fps == pytest.approx(25.0)
+    assert motion.skeleton.names == ("hips", "arm")
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("CHANNELS 3 Zrotation", "CHANNELS x Zrotation", r"CHANNELS count of joint 'arm' must be an integer, found 'x'"),
+    ("CHANNELS 3 Zrotation", "CHANNELS -1 Zrotation", r"CHANNELS count of joint 'arm' must be at least 0"),
+    ("CHANNELS 3 Zrotation", "CHANNELS 99 Zrotation", r"CHANNELS count of joint 'arm' is 99"),
+    ("Frames: 2", "Frames: two", r"Frames must be an integer, found 'two'"),
+    ("Frames: 2", "Frames: 0", r"Frames must be at least 1"),
+    ("Frame Time: 0.04", "Frame Time: fast", r"Frame Time must be a number, found 'fast'"),
+    ("Frame Time: 0.04", "Frame Time: inf", r"Frame Time must be finite"),
+    ("OFFSET 0 10 0", "OFFSET 0 ten 0", r"OFFSET of joint 'arm' must be a number, found 'ten'"),
+    ("OFFSET 0 5 0", "OFFSET 0 5 nan", r"End Site OFFSET of joint 'arm' must be finite, found 'nan'"),
+    ("1 90 0 0 5 0 20 0 0", "1 90 0 0 five 0 20 0 0",
+     r"MOTION value 'five' \(frame 2, channel 5\) is not a number"),
+    ("1 90 0 0 5 0 20 0 0", "1 90 0 0 5 0 20 nan 0",
+     r"MOTION value 'nan' \(frame 2, channel 8\) is not finite"),
+    ("1 90 0 0 5 0 20 0 0", "1 90 0 0 5 0 20 0 -inf",
+     r"MOTION value '-inf' \(frame 2, channel 9\) is not finite"),
+])
+def test_bvh_bad_numbers_name_the_file_and_the_value(old, new, message):
+    assert old in SMALL_BVH
+    with pytest.raises(solver.SolverError, match=r"^BVH 'small.bvh': " + message):
+        parse_bvh(SMALL_BVH.replace(old, new, 1), source="small.bvh")
+
+
+@pytest.mark.parametrize("cut_before", ["MOTION", "Frames:", "Frame Time:", "0 90 0 0 0"])
+def test_bvh_truncated_after_the_hierarchy_names_the_file(cut_before):
+    text = SMALL_BVH[:SMALL_BVH.index(cut_before)]
+    with pytest.raises(solver.SolverError, match=r"^BVH 'small.bvh': (unexpected end of file|MOTION has 0 numbers)"):
+        parse_bvh(text, source="small.bvh")
+
+
+def test_bvh_truncated_inside_the_hierarchy_names_the_file():
+    text = SMALL_BVH[:SMALL_BVH.index("JOINT arm") + 12]
+    with pytest.raises(solver.SolverError, match=r"^BVH 'small.bvh': unexpected end of file"):
+        parse_bvh(text, source="small.bvh")
+    with pytest.raises(solver.SolverError, match=r"^BVH 'empty.bvh': not a BVH file"):
+        parse_bvh("", source="empty.bvh")

@@ -98,7 +98,9 @@ def test_every_optimizer_improves_on_rbf(cluster, method):
     assert result.error <= rbf.error
     assert result.error < 0.25 * rbf.error or result.reached
     assert np.isclose(result.weights.sum(), 1.0) and np.all(result.weights >= 0.0)
-    assert result.time_s > 0.0 and result.iterations >= 0
+    # the reported error is the blend's actual distance to the target
+    p, _ = hand_position(cluster, result.indices, result.weights)
+    assert np.linalg.norm(p - target) == pytest.approx(result.error, abs=1e-9)
 
 
 def test_default_reaches_blend_targets_precisely(cluster):
@@ -109,7 +111,7 @@ def test_default_reaches_blend_targets_precisely(cluster):
         idx = rng.choice(10, size=3, replace=False)
         target, _ = hand_position(cluster, idx, rng.dirichlet(np.ones(3)))
         result = blender.solve(target)
-        assert result.error <= blender.tolerance or result.error < 1e-3
+        assert result.reached and result.error <= blender.tolerance
 
 
 def test_unreachable_target_is_flagged_and_never_worse_than_rbf(cluster):
@@ -126,7 +128,6 @@ def test_unreachable_target_is_flagged_and_never_worse_than_rbf(cluster):
 
 def test_warm_start_is_used_when_it_helps(cluster):
     blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
-    rng = np.random.default_rng(6)
     target, _ = hand_position(cluster, [2, 5], [0.3, 0.7])
     first = blender.solve(target)
     nudged = target + [0.001, 0.0, -0.0005]
@@ -140,7 +141,6 @@ def test_warm_start_is_used_when_it_helps(cluster):
     # A tuple (indices, weights) works too, and warm starts never make a solve worse than RBF.
     bad = blender.solve(target, warm_start=(first.indices[:1], [1.0]))
     assert bad.error <= bad.rbf_errors[0] + 1e-12
-    assert rng is not None
 
 
 def test_batch_equals_singles(cluster):
@@ -202,6 +202,33 @@ def test_bad_input_raises_a_clear_message(cluster):
         blender.solve([0.0, 0.0, 1.0], method="simulated_annealing")
     with pytest.raises(solver.SolverError, match="3 numbers"):
         blender.solve([0.0, 1.0])
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"tolerance": 0.0}, r"tolerance must be a positive number, got 0\.0"),
+    ({"tolerance": -1e-4}, r"tolerance must be a positive number, got -0\.0001"),
+    ({"tolerance": float("nan")}, r"tolerance must be a positive number, got nan"),
+    ({"tolerance": "tight"}, r"tolerance must be a positive number, got 'tight'"),
+    ({"sigma": 0.0}, r"sigma must be a positive number, got 0\.0"),
+    ({"sigma": -2.0}, r"sigma must be a positive number, got -2\.0"),
+    ({"max_iterations": -1}, r"max_iterations must be at least 0, got -1"),
+    ({"max_iterations": 2.5}, r"max_iterations must be a whole number, got 2\.5"),
+    ({"k": 0}, r"k must be at least 1, got 0"),
+    ({"k": -3}, r"k must be at least 1, got -3"),
+])
+def test_bad_solver_parameters_raise_a_clear_message(cluster, options, message):
+    with pytest.raises(solver.SolverError, match=message):
+        solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), **options)
+
+
+def test_zero_iterations_and_a_given_sigma_are_accepted(cluster):
+    target, _ = hand_position(cluster, [1, 4], [0.5, 0.5])
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=6, max_iterations=0,
+                                    sigma=0.5)
+    result = blender.solve(target)
+    # no iterations allowed: the solve is its (RBF or single-example) start, never worse than RBF
+    assert result.iterations == 0
+    assert result.error <= result.rbf_errors[0] + 1e-12
 
 
 def test_the_solver_never_imports_bpy():

@@ -172,9 +172,13 @@ def test_bad_input_names_the_joint():
     names, parents, heads, tails, rolls = humanoid.bone_table()
     tails = list(tails)
     tails[names.index("forearm.L")] = heads[names.index("forearm.L")]
-    with pytest.raises(SolverError, match="bone 'forearm.L' has zero length"):
+    with pytest.raises(SolverError, match="bone 'forearm.L' has zero length") as info:
         skeleton_from_bone_table(names, parents, heads, tails, rolls)
-    with pytest.raises(SolverError, match="zero length"):
+    # plain numbers under numpy 1 and 2 alike (numpy 2 would print np.float64(...))
+    head = tuple(float(c) for c in heads[names.index("forearm.L")])
+    assert "np." not in str(info.value)
+    assert "(" + ", ".join(f"{c:g}" for c in head) + ")" in str(info.value)
+    with pytest.raises(SolverError, match=r"bone with head \(1, 1, 1\) has zero length"):
         bone_rest_matrix([1, 1, 1], [1, 1, 1], 0.0)
     rolls = list(rolls)
     rolls[3] = float("nan")
