@@ -1,12 +1,18 @@
 """Inverse-blending benchmark: the paper's reaching evaluation (§5, Fig. 5) and two more.
 
 Run `python tests/benchmarks/bench_solver.py`. Builds, reproducibly, a reaching cluster of
-16 example motions on the sample humanoid (minimum-jerk wrist paths toward 16 goals over
-the reachable front volume, solved per frame with the analytic arm IK, with per-example
-swivel, timing and spine lean), then solves 114 goals spread evenly over a spherical cap
-of radius 0.8 m in front of the character with RBF interpolation alone and with inverse
-blending under each optimizer (k = 8, 3-DOF position at the final frame). Also a pointing
-cluster (2-DOF pointing constraint) and a pouring cluster (planar + height range).
+16 example motions on the sample humanoid: minimum-jerk wrist paths toward 16 goals spread
+over the reachable front volume of the right arm (a jittered 4 x 4 azimuth / elevation
+layout around the shoulder, near and far reach distances alternating like a checkerboard,
+placed without reference to the goal sphere), solved per frame with the analytic arm IK, with per-example swivel, timing
+and spine lean. Then 114 goals spread evenly over a spherical cap of radius 0.8 m in
+front of the character (the sphere's centre behind the shoulder, so the cap is within
+reach; the cap is the largest one around the examples' mean direction that fits in
+their angular coverage, so its rim runs along the coverage's edge, as in Fig. 5) are solved with RBF interpolation alone and with inverse blending under each
+optimizer (k = 8, 3-DOF position at the final frame). Numbers are reported over all 114
+goals (the bars) and separately for the inner goals and those in the cap's outer band
+(its border). Also a pointing cluster (2-DOF pointing constraint) and a pouring cluster
+(planar + height range).
 
 Prints a table, writes out/bench/solver.json and the two Fig. 5-style error maps to
 out/bench/solver_error_maps.png. Timings are reported, never asserted.
@@ -36,8 +42,17 @@ SPHERE_RADIUS = 0.8
 # The goal sphere's centre sits behind the right shoulder so that its front cap lies
 # within the arm's reach (as in Fig. 5, the surface is "within reach of the character").
 SPHERE_CENTRE_BEHIND = 0.45
-CAP_HALF_ANGLE = math.radians(22.0)
-CAP_DIRECTION = np.array([-0.15, -1.0, -0.12])
+N_GOALS = 114
+# The 16 example goals: a jittered 4 x 4 layout in azimuth / elevation seen from the right
+# shoulder (azimuth + = toward the character's right, 0 = straight ahead, -Y), each at its
+# own reach distance: the reachable front volume of the right arm (0.54 m long), laid out
+# without reference to the goal sphere.
+EXAMPLE_AZIMUTH_DEG = (-30.0, 40.0)
+EXAMPLE_ELEVATION_DEG = (-40.0, 15.0)
+EXAMPLE_REACH_M = (0.30, 0.50)  # near and far reach distances from the shoulder (m)
+EXAMPLE_REACH_JITTER_M = 0.02
+BORDER_BAND = 0.8  # goals beyond this share of the cap's half angle count as "border"
+EXAMPLE_JITTER = 0.3  # of a cell, each way
 
 ALL_METHODS = ("rbf", "lm", "nelder_mead", "coordinate_search", "hill_climbing", "gradient_descent")
 LABELS = {
@@ -155,21 +170,93 @@ def sphere_centre(rig):
     return rig.shoulder + np.array([0.0, SPHERE_CENTRE_BEHIND, 0.0])
 
 
-def reaching_cluster(rig, seed=3):
+def front_direction(azimuth, elevation):
+    """Unit vector seen from the shoulder: azimuth + toward the character's right (-X),
+    0 straight ahead (-Y); elevation + up."""
+    return np.array([-math.sin(azimuth) * math.cos(elevation), -math.cos(azimuth) * math.cos(elevation),
+                     math.sin(elevation)])
+
+
+def reaching_example_goals(rig, seed=3):
+    """16 wrist goals over the reachable front volume: a jittered 4 x 4 azimuth / elevation
+    layout around the right shoulder at varied reach distances (reproducible)."""
     rng = np.random.default_rng(seed)
-    centre = sphere_centre(rig)
-    dirs = ring_directions(math.radians(30.0), CAP_DIRECTION)
+    az0, az1 = (math.radians(a) for a in EXAMPLE_AZIMUTH_DEG)
+    el0, el1 = (math.radians(e) for e in EXAMPLE_ELEVATION_DEG)
+    daz, del_ = (az1 - az0) / 3.0, (el1 - el0) / 3.0
+    goals = []
+    for row in range(4):
+        for col in range(4):
+            az = az0 + col * daz + rng.uniform(-EXAMPLE_JITTER, EXAMPLE_JITTER) * daz
+            el = el0 + row * del_ + rng.uniform(-EXAMPLE_JITTER, EXAMPLE_JITTER) * del_
+            # near and far examples alternate like a checkerboard, so every part of the
+            # front volume has examples at both ends of the arm's reach
+            near, far = EXAMPLE_REACH_M
+            reach = (near if (row + col) % 2 == 0 else far) + rng.uniform(-EXAMPLE_REACH_JITTER_M, EXAMPLE_REACH_JITTER_M)
+            goals.append(rig.shoulder + reach * front_direction(az, el))
+    return np.array(goals), rng
+
+
+def reaching_cluster(rig, seed=3):
+    goals, rng = reaching_example_goals(rig, seed)
     start = rig.shoulder + np.array([-0.04, -0.06, -0.50])
-    clips = []
-    for i, d in enumerate(dirs):
-        radius = SPHERE_RADIUS + (0.06 if i % 2 else -0.06) + rng.uniform(-0.01, 0.01)
-        goal = centre + radius * d
-        clips.append(make_reach_motion(rig, start, goal, rng, rng.uniform(0.9, 1.5), name=f"reach_{i:02d}"))
-    return clips
+    return [make_reach_motion(rig, start, goal, rng, rng.uniform(0.9, 1.5), name=f"reach_{i:02d}")
+            for i, goal in enumerate(goals)]
 
 
-def reaching_goals(rig):
-    return sphere_centre(rig) + SPHERE_RADIUS * cap_directions(114, CAP_HALF_ANGLE, CAP_DIRECTION).T
+def _convex_hull_2d(points):
+    """Vertices (counter-clockwise) of the convex hull of 2-D points (monotone chain)."""
+    pts = sorted(map(tuple, points))
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+class GoalCap:
+    """The 114 goals on the 0.8 m sphere, and which of them the examples cover.
+
+    Axis: toward the mean direction of the example ends seen from the sphere's centre.
+    Half angle: the largest cap around that axis that fits inside the examples' angular
+    coverage (the circle inscribed in the convex hull of their directions), i.e. the part
+    of the sphere the cluster was demonstrated for; its rim runs along the edge of that
+    coverage, where Fig. 5 shows the errors. Goals in the outer band of the cap (beyond
+    BORDER_BAND of its half angle) are reported as "border", the others as "inside";
+    `in_hull` says which goals lie in the volume the example ends span (interpolation)."""
+
+    def __init__(self, rig, example_ends, n=N_GOALS):
+        from scipy.spatial import Delaunay
+
+        self.centre = sphere_centre(rig)
+        dirs = example_ends - self.centre
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        axis = dirs.mean(axis=0)
+        self.axis = axis / np.linalg.norm(axis)
+        self.frame = _frame(self.axis)
+        angles = np.arccos(np.clip(dirs @ self.axis, -1.0, 1.0))
+        local = dirs @ self.frame
+        plane = local[:, :2] / local[:, 2:3]  # gnomonic projection: the axis at the origin
+        hull = _convex_hull_2d(plane)
+        edges = np.roll(hull, -1, axis=0) - hull
+        # distance from the origin to each hull edge's line: the inscribed circle's radius
+        distances = np.abs(edges[:, 0] * hull[:, 1] - edges[:, 1] * hull[:, 0]) / np.linalg.norm(edges, axis=1)
+        self.half_angle = float(np.arctan(distances.min()))
+        self.example_angles_deg = np.degrees(angles)
+        directions = cap_directions(n, self.half_angle, self.axis).T
+        self.goals = self.centre + SPHERE_RADIUS * directions
+        goal_angles = np.arccos(np.clip(directions @ self.axis, -1.0, 1.0))
+        self.inside = goal_angles <= BORDER_BAND * self.half_angle
+        self.in_hull = Delaunay(example_ends).find_simplex(self.goals) >= 0
 
 
 def hand_rotation_pointing(rig, direction):
@@ -240,28 +327,38 @@ def pouring_targets(rig):
 # ---------------------------------------------------------------------------------------
 
 
-def summarise(errors_m, times_s, iterations, batch_s):
-    e = np.asarray(errors_m) * 1e3
-    t = np.asarray(times_s) * 1e3
-    return {
-        "mean_mm": float(np.mean(e)), "median_mm": float(np.median(e)),
-        "p95_mm": float(np.percentile(e, 95)), "max_mm": float(np.max(e)),
-        "under_1cm": float(np.mean(e < 10.0)),
+def summarise(errors, times_s, iterations, batch_s, unit="mm"):
+    """Statistics of per-goal errors (m, or rad with unit="mrad"), every solve time
+    (any shape: all repeats x goals), iterations and the batch time (s)."""
+    e = np.asarray(errors) * 1e3
+    t = np.asarray(times_s).ravel() * 1e3
+    out = {
+        f"mean_{unit}": float(np.mean(e)), f"median_{unit}": float(np.median(e)),
+        f"p95_{unit}": float(np.percentile(e, 95)), f"max_{unit}": float(np.max(e)),
+    }
+    if unit == "mm":
+        out["under_1cm"] = float(np.mean(e < 10.0))
+    else:
+        out["under_10mrad"] = float(np.mean(e < 10.0))
+    out.update({
         "solve_ms_median": float(np.median(t)), "solve_ms_p95": float(np.percentile(t, 95)),
         "iterations_median": float(np.median(iterations)), "batch_ms": float(batch_s * 1e3),
-    }
+    })
+    return out
 
 
-def run_case(blender, targets, methods, repeats):
+def run_case(blender, targets, methods, repeats, unit="mm", subsets=None):
+    """Every method solves every target `repeats` times (single solves) and the whole batch
+    `repeats` times: solve_ms_* are over all of those solves, batch_ms their median.
+    subsets: {name: boolean mask over targets} summarised separately (same runs)."""
     results = {}
     per_goal = {}
+    subset_results = {name: {} for name in (subsets or {})}
     for method in methods:
-        slow = method not in ("rbf", "lm")
-        reps = 1 if slow else repeats
-        times = np.full((reps, len(targets)), np.inf)
+        times = np.full((repeats, len(targets)), np.inf)
         errors = iterations = None
         blender.solve(targets[0], method=method)  # warm-up (imports, caches)
-        for rep in range(reps):
+        for rep in range(repeats):
             errs, its = [], []
             for i, target in enumerate(targets):
                 res = blender.solve(target, method=method)
@@ -270,25 +367,33 @@ def run_case(blender, targets, methods, repeats):
                 its.append(res.iterations)
             errors, iterations = np.array(errs), np.array(its)
         batch_times = []
-        for _ in range(1 if slow else repeats):
+        for _ in range(repeats):
             batch = blender.solve_batch(targets, method=method)
             batch_times.append(batch.time_s)
-        results[method] = summarise(errors, np.median(times, axis=0), iterations, min(batch_times))
+        batch_s = float(np.median(batch_times))
+        results[method] = summarise(errors, times, iterations, batch_s, unit)
         batch_err = np.max(batch.errors, axis=1)
-        results[method]["batch_max_diff_mm"] = float(np.max(np.abs(batch_err - errors)) * 1e3)
+        results[method][f"batch_max_diff_{unit}"] = float(np.max(np.abs(batch_err - errors)) * 1e3)
         per_goal[method] = errors
+        for name, mask in (subsets or {}).items():
+            if np.any(mask):
+                # batch_ms stays the whole batch's: a batch is not split by region
+                subset_results[name][method] = summarise(errors[mask], times[:, mask], iterations[mask],
+                                                         batch_s, unit)
+                subset_results[name][method]["goals"] = int(np.sum(mask))
+    if subsets:
+        return results, per_goal, subset_results
     return results, per_goal
 
 
-def follow_path(blender, rig, n=120):
+def follow_path(blender, cap, n=120):
     """Interactive re-solving: a target gliding over the cap, each solve warm-started."""
     t = np.linspace(0.0, 1.0, n)
-    frame = _frame(CAP_DIRECTION)
-    angle = CAP_HALF_ANGLE * 0.8
+    angle = cap.half_angle * 0.8
     local = np.stack((np.sin(angle * np.sin(2 * np.pi * t)), np.sin(angle * np.sin(4 * np.pi * t) * 0.6),
                       np.ones(n)), axis=-1)
     local /= np.linalg.norm(local, axis=-1, keepdims=True)
-    targets = sphere_centre(rig) + SPHERE_RADIUS * (local @ frame.T)
+    targets = cap.centre + SPHERE_RADIUS * (local @ cap.frame.T)
     previous = None
     times, errors, iterations = [], [], []
     for target in targets:
@@ -302,16 +407,18 @@ def follow_path(blender, rig, n=120):
     return out
 
 
-def print_table(case, results):
+def print_table(case, results, unit="mm"):
     print(f"\n== {case} ==")
-    head = f"{'method':36s} {'mean':>8s} {'median':>8s} {'p95':>8s} {'max':>8s} {'<1cm':>6s} {'ms med':>8s} {'ms p95':>8s} {'iter':>6s} {'batch ms':>9s}"
+    share = "under_1cm" if unit == "mm" else "under_10mrad"
+    head = (f"{'method':36s} {'mean':>8s} {'median':>8s} {'p95':>8s} {'max':>8s} "
+            f"{'<1cm' if unit == 'mm' else '<10mrad':>7s} {'ms med':>8s} {'ms p95':>8s} {'iter':>6s} {'batch ms':>9s}")
     print(head)
     print("-" * len(head))
     for method, r in results.items():
-        print(f"{LABELS[method]:36s} {r['mean_mm']:8.3f} {r['median_mm']:8.4f} {r['p95_mm']:8.3f} "
-              f"{r['max_mm']:8.2f} {100 * r['under_1cm']:5.1f}% {r['solve_ms_median']:8.3f} "
+        print(f"{LABELS[method]:36s} {r['mean_' + unit]:8.3f} {r['median_' + unit]:8.4f} {r['p95_' + unit]:8.3f} "
+              f"{r['max_' + unit]:8.2f} {100 * r[share]:6.1f}% {r['solve_ms_median']:8.3f} "
               f"{r['solve_ms_p95']:8.3f} {r['iterations_median']:6.0f} {r['batch_ms']:9.2f}")
-    print("(errors in mm; times per solve in ms)")
+    print(f"(errors in {unit}; times per solve in ms, over every repeat; batch: median of the repeats)")
 
 
 def reached_positions(blender, goals, method, effector="hand.R"):
@@ -327,7 +434,7 @@ def reached_positions(blender, goals, method, effector="hand.R"):
     return np.array(out)
 
 
-def draw_error_maps(rig, goals, reached, example_ends, rbf_err, ib_err, path):
+def draw_error_maps(cap, goals, reached, example_ends, rbf_err, ib_err, path):
     """Like the paper's Fig. 5: a mesh over the positions actually reached (goal layout's
     triangles), each triangle coloured by its vertices' mean error."""
     import matplotlib
@@ -335,8 +442,8 @@ def draw_error_maps(rig, goals, reached, example_ends, rbf_err, ib_err, path):
     import matplotlib.pyplot as plt
     from matplotlib.tri import Triangulation
 
-    frame = _frame(CAP_DIRECTION)
-    centre = sphere_centre(rig)
+    frame = cap.frame
+    centre = cap.centre
 
     def project(points):
         local = (points - centre) @ frame
@@ -353,11 +460,14 @@ def draw_error_maps(rig, goals, reached, example_ends, rbf_err, ib_err, path):
         tri = Triangulation(rx, ry, triangles)
         face = np.mean((err * 1e3)[triangles], axis=1)
         pc = ax.tripcolor(tri, facecolors=face, cmap="viridis", vmin=0.0, vmax=vmax, edgecolors="k", linewidth=0.2)
-        ax.plot(gx, gy, "o", color="gold", markersize=3, label="goals (114)")
+        ax.plot(gx[cap.inside], gy[cap.inside], "o", color="gold", markersize=3,
+                label=f"inner goals ({int(cap.inside.sum())})")
+        ax.plot(gx[~cap.inside], gy[~cap.inside], "x", color="red", markersize=4,
+                label=f"goals in the outer band ({int((~cap.inside).sum())})")
         ax.plot(ex, ey, "o", color="0.5", markersize=6, markeredgecolor="k", label="example ends (16)")
         ax.set_title(f"{title}: mean {np.mean(err) * 1e3:.2f} mm, max {np.max(err) * 1e3:.1f} mm")
         ax.set_aspect("equal")
-        ax.set_xlabel("across the cap (m; + = the character's left)")
+        ax.set_xlabel("across the cap (m, at the sphere's centre plane; + = the character's left)")
         ax.set_ylabel("up the cap (m)")
     axes[0].legend(loc="lower left", fontsize=8)
     fig.colorbar(pc, ax=axes, label="distance error at the final frame (mm)", shrink=0.8)
@@ -374,9 +484,12 @@ def main(repeats=3):
     report = {
         "machine": {"note": "2-core machine, shared; timings are noisy"},
         "units": {
-            "reaching": "errors in mm (wrist distance to the goal at the final frame)",
-            "pointing": "errors in milliradians (chordal pointing angle); keys keep the _mm names",
+            "reaching": "errors in mm (wrist distance to the goal at the final frame), over all 114 goals; "
+                        "reaching_inside / reaching_border: the inner goals / those in the cap's outer band",
+            "pointing": "errors in milliradians (chordal pointing angle): *_mrad keys",
             "pouring": "errors in mm (largest of planar distance and height-range violation)",
+            "timing": "solve_ms_*: over every single solve of every repeat; batch_ms: median of the repeats "
+                      f"({repeats} for every method)",
         },
     }
 
@@ -386,17 +499,34 @@ def main(repeats=3):
     t0 = time.perf_counter()
     reach = solver.InverseBlender(solver.Cluster(clips, "reach"), solver.PositionConstraint("hand.R"), k=K)
     prepare_s = time.perf_counter() - t0
-    goals = reaching_goals(rig)
-    results, per_goal = run_case(reach, goals, ALL_METHODS, repeats)
-    report["reaching"] = results
-    report["reaching_setup"] = {"examples": len(clips), "goals": len(goals), "k": K,
-                                "generate_examples_s": build_s, "prepare_cluster_ms": prepare_s * 1e3}
-    print_table("reaching: 16 examples, 114 goals on a 0.8 m sphere, k = 8, 3-DOF position", results)
     ends = reach.example_world["hand.R"][:, 0, :]
+    cap = GoalCap(rig, ends)
+    goals = cap.goals
+    results, per_goal, regions = run_case(reach, goals, ALL_METHODS, repeats,
+                                          subsets={"inside": cap.inside, "border": ~cap.inside})
+    report["reaching"] = results
+    report["reaching_inside"] = regions["inside"]
+    report["reaching_border"] = regions["border"]
+    reach_from_shoulder = np.linalg.norm(goals - rig.shoulder, axis=1)
+    report["reaching_setup"] = {
+        "examples": len(clips), "goals": len(goals), "k": K,
+        "goals_inside": int(cap.inside.sum()), "goals_at_border": int((~cap.inside).sum()),
+        "goals_in_examples_hull": int(cap.in_hull.sum()),
+        "cap_half_angle_deg": math.degrees(cap.half_angle),
+        "example_angles_from_cap_axis_deg": [float(a) for a in cap.example_angles_deg],
+        "goal_distance_from_shoulder_m": [float(reach_from_shoulder.min()), float(reach_from_shoulder.max())],
+        "example_distance_from_shoulder_m": [float(d) for d in np.linalg.norm(ends - rig.shoulder, axis=1)],
+        "generate_examples_s": build_s, "prepare_cluster_ms": prepare_s * 1e3}
+    print(f"goal cap: half angle {math.degrees(cap.half_angle):.1f} deg, {int(cap.inside.sum())} goals inside, "
+          f"{int((~cap.inside).sum())} in its outer band (border), {int(cap.in_hull.sum())} in the examples' hull; goals {reach_from_shoulder.min():.2f}-"
+          f"{reach_from_shoulder.max():.2f} m from the shoulder")
+    print_table("reaching: 16 examples, 114 goals on a 0.8 m sphere, k = 8, 3-DOF position (all goals)", results)
+    print_table(f"reaching: the {int(cap.inside.sum())} inner goals", regions["inside"])
+    print_table(f"reaching: the {int((~cap.inside).sum())} goals in the cap's outer band (border)", regions["border"])
     reached = {m: reached_positions(reach, goals, m) for m in ("rbf", "lm")}
-    draw_error_maps(rig, goals, reached, ends, per_goal["rbf"], per_goal["lm"], OUT / "solver_error_maps.png")
+    draw_error_maps(cap, goals, reached, ends, per_goal["rbf"], per_goal["lm"], OUT / "solver_error_maps.png")
 
-    report["reaching_follow"] = follow_path(reach, rig)
+    report["reaching_follow"] = follow_path(reach, cap)
     f = report["reaching_follow"]
     print(f"\nlive follow (warm starts along a 120-frame path over the cap): median "
           f"{f['solve_ms_median']:.3f} ms, p95 {f['solve_ms_p95']:.3f} ms, median iterations "
@@ -405,9 +535,11 @@ def main(repeats=3):
     pointing = solver.InverseBlender(
         solver.Cluster(pointing_cluster(rig), "point"),
         solver.PointingConstraint("index_03.R", axis=(0.0, 1.0, 0.0)), k=K)
-    results, _ = run_case(pointing, pointing_targets(rig), ("rbf", "lm", "nelder_mead", "coordinate_search"), repeats)
+    results, _ = run_case(pointing, pointing_targets(rig), ("rbf", "lm", "nelder_mead", "coordinate_search"), repeats,
+                          unit="mrad")
     report["pointing"] = results
-    print_table("pointing: 16 examples, 64 far targets, k = 8, 2-DOF pointing (errors: chordal mrad)", results)
+    print_table("pointing: 16 examples, 64 far targets, k = 8, 2-DOF pointing (errors: chordal mrad)", results,
+                unit="mrad")
 
     pouring = solver.InverseBlender(
         solver.Cluster(pouring_cluster(rig), "pour"),
@@ -428,6 +560,9 @@ def main(repeats=3):
         "20x_faster_than_nelder_mead_at_equal_or_lower_error": (
             nm["solve_ms_median"] >= 20.0 * lm["solve_ms_median"] and lm["mean_mm"] <= nm["mean_mm"]),
         "batch_114_le_30ms": lm["batch_ms"] <= 30.0,
+        "default_beats_every_other_optimizer": all(
+            lm["mean_mm"] <= r[m]["mean_mm"] and lm["solve_ms_median"] <= r[m]["solve_ms_median"]
+            for m in r if m not in ("lm", "rbf")),
     }
     report["bars"] = bars
     report["total_s"] = time.perf_counter() - t_start
