@@ -18,10 +18,10 @@ if "bpy" in locals():
 
 import bpy  # noqa: E402,F401  (its presence in globals() marks a reload, above)
 
-from .demoblend_addon import bone_map, properties, versioning  # noqa: E402
+from .demoblend_addon import bone_map, capture, capture_props, properties, versioning  # noqa: E402
 from . import operators, panels  # noqa: E402
 
-_modules = (properties, bone_map, versioning, operators, panels)
+_modules = (properties, bone_map, capture_props, versioning, capture, operators, panels)
 
 
 def register():

@@ -1,8 +1,8 @@
 """DemoBlend's operators (bpy.types.Operator classes only): thin, they validate, call the core, report."""
 
-from . import bone_map, rig
+from . import bone_map, capture, rig
 
-_modules = (rig, bone_map)
+_modules = (rig, bone_map, capture)
 
 
 def register():

@@ -1,8 +1,8 @@
 """DemoBlend's UI: the "DemoBlend" sidebar tab of the 3D viewport and menu entries."""
 
-from . import main, menus, rig
+from . import capture, keymaps, main, menus, rig
 
-_modules = (main, rig, menus)
+_modules = (main, rig, capture, menus, keymaps)
 
 
 def register():

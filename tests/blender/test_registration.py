@@ -13,7 +13,7 @@ def _footprint():
     classes = sorted(n for n in dir(bpy.types) if n.startswith("DEMOBLEND_"))
     props = sorted(
         f"{t}.{name}" for t in ("Scene", "Object", "Armature", "Action", "WindowManager")
-        for name in ("demoblend", "demoblend_bone_map")
+        for name in ("demoblend", "demoblend_bone_map", "demoblend_capture", "demoblend_calibration")
         if hasattr(getattr(bpy.types, t), name))
     handlers = sorted(
         f"{kind}:{fn.__module__}.{fn.__name__}"
