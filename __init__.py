@@ -19,16 +19,8 @@ if "bpy" in locals():
 import bpy  # noqa: E402,F401  (its presence in globals() marks a reload, above)
 
 from .demoblend_addon import bone_map, capture, capture_props, properties, versioning  # noqa: E402
+from .demoblend_addon.registration import register_modules_factory  # noqa: E402
 from . import operators, panels  # noqa: E402
 
-_modules = (properties, bone_map, capture_props, versioning, capture, operators, panels)
-
-
-def register():
-    for module in _modules:
-        module.register()
-
-
-def unregister():
-    for module in reversed(_modules):
-        module.unregister()
+register, unregister = register_modules_factory(
+    (properties, bone_map, capture_props, versioning, capture, operators, panels))

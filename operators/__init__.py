@@ -1,15 +1,6 @@
 """DemoBlend's operators (bpy.types.Operator classes only): thin, they validate, call the core, report."""
 
+from ..demoblend_addon.registration import register_modules_factory
 from . import bone_map, capture, rig
 
-_modules = (rig, bone_map, capture)
-
-
-def register():
-    for module in _modules:
-        module.register()
-
-
-def unregister():
-    for module in reversed(_modules):
-        module.unregister()
+register, unregister = register_modules_factory((rig, bone_map, capture))

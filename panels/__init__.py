@@ -1,15 +1,6 @@
 """DemoBlend's UI: the "DemoBlend" sidebar tab of the 3D viewport and menu entries."""
 
+from ..demoblend_addon.registration import register_modules_factory
 from . import capture, keymaps, main, menus, rig
 
-_modules = (main, rig, capture, menus, keymaps)
-
-
-def register():
-    for module in _modules:
-        module.register()
-
-
-def unregister():
-    for module in reversed(_modules):
-        module.unregister()
+register, unregister = register_modules_factory((main, rig, capture, menus, keymaps))

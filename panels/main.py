@@ -3,6 +3,10 @@
 import bpy
 
 from ..demoblend_addon import version
+from ..demoblend_addon.recorder import PROP_PREFIX
+
+# Every Action the recorder writes carries its raw take's path under this key.
+RECORDED_TAKE_KEY = PROP_PREFIX + "take_file"
 
 
 class DEMOBLEND_PT_main(bpy.types.Panel):
@@ -25,12 +29,10 @@ class DEMOBLEND_PT_main(bpy.types.Panel):
             layout.label(text=f"{len(settings.armature.data.bones)} bones", icon="BONE_DATA")
 
         box = layout.box()
-        box.label(text="Devices", icon="CON_CAMERASOLVER")
-        box.label(text="No sources connected")
-
-        box = layout.box()
-        box.label(text="Clusters", icon="ACTION")
-        box.label(text="No clusters yet")
+        box.label(text="Takes and clusters", icon="ACTION")
+        recorded = sum(1 for action in bpy.data.actions if RECORDED_TAKE_KEY in action)
+        box.label(text=f"{recorded} recorded takes" if recorded else "No takes recorded yet")
+        box.label(text="Clusters: arrive with the modeling tools")
 
 
 classes = (DEMOBLEND_PT_main,)
