@@ -18,7 +18,7 @@ VENV_LTS := .venv/blender-4.5
 PY := $(VENV)/bin/python
 PY_LTS := $(VENV_LTS)/bin/python
 
-.PHONY: demo test test-lts test-all build bench venvs clean
+.PHONY: demo sample-rig test test-lts test-all build bench venvs clean
 
 $(VENV)/.installed: tests/requirements/blender-5.3.txt
 	rm -rf $(VENV)
@@ -38,6 +38,9 @@ venvs: $(VENV)/.installed $(VENV_LTS)/.installed
 
 demo: $(VENV)/.installed
 	$(PY) sample_rigs/demo.py --output out/demo.blend
+
+sample-rig: $(VENV)/.installed
+	$(PY) sample_rigs/build_sample_rig.py --output out/sample_rig.blend
 
 test: $(VENV)/.installed
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -47,3 +47,20 @@ def test_operator_refuses_outside_object_mode(ext, sample_rig):
     assert not bpy.ops.demoblend.sample_rig_add.poll()
     bpy.ops.object.mode_set(mode="OBJECT")
     assert bpy.ops.demoblend.sample_rig_add.poll()
+
+
+def test_build_script_writes_the_same_rig(ext, sample_rig, tmp_path):
+    import pathlib
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    output = tmp_path / "sample_rig.blend"
+    run = subprocess.run([sys.executable, str(root / "sample_rigs" / "build_sample_rig.py"), "--output", str(output)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    expected = _rest_table(sample_rig)
+    bpy.ops.wm.open_mainfile(filepath=str(output))
+    rig = bpy.data.objects["DemoBlend Humanoid"]
+    assert _rest_table(rig) == expected
+    assert rig.data.demoblend_bone_map.profile == "sample"
