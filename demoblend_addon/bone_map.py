@@ -241,28 +241,36 @@ def set_role(target, role, bone):
             bone_map.roles.move(len(bone_map.roles) - 1, anchor + k)
 
 
-def add_spine_bone(target, after_index=None):
-    """Insert an empty spine item after `after_index` (a spine item) or after the last one; returns its index."""
-    bone_map = _map(target)
-    spine = [i for i, item in enumerate(bone_map.roles) if item.role == SPINE]
+def spine_indices(target):
+    """Indices of the map's spine items, root side first (RigError when it has none)."""
+    spine = [i for i, item in enumerate(_map(target).roles) if item.role == SPINE]
     if not spine:
         raise RigError("the bone map has no spine: detect it first")
+    return spine
+
+
+def add_spine_bone(target, after_index=None):
+    """Insert an empty spine item after `after_index` (a spine item) or after the last one; returns its index."""
+    spine = spine_indices(target)
     position = (after_index if after_index in spine else spine[-1]) + 1
+    bone_map = _map(target)
     _add(bone_map, SPINE, "")
     bone_map.roles.move(len(bone_map.roles) - 1, position)
     return position
 
 
 def remove_spine_bone(target, index):
-    """Remove spine item `index`; the last spine item is emptied instead (the role stays listed)."""
-    bone_map = _map(target)
-    spine = [i for i, item in enumerate(bone_map.roles) if item.role == SPINE]
+    """Remove spine item `index`; the last spine item is emptied instead (the role stays listed).
+    Returns the index to select next."""
+    spine = spine_indices(target)
     if index not in spine:
-        raise RigError("the selected role is not a spine bone")
+        raise RigError("Select a spine entry of the bone map to remove it")
+    bone_map = _map(target)
     if len(spine) == 1:
         bone_map.roles[index].bone = ""
-    else:
-        bone_map.roles.remove(index)
+        return index
+    bone_map.roles.remove(index)
+    return min(index, spine[-2])  # the entry now in its place, else the new last spine entry
 
 
 classes = (DemoBlendBoneRole, DemoBlendBoneMap)

@@ -6,10 +6,14 @@ take file written by a `TakeWriter` sink. `pump()` is one main-thread tick: drai
 newest pose of every channel plus every button event, map, write the pose in bulk, act on
 controller buttons (WiiMote A: record start/stop, B: mark the stroke as the param frame,
 Home: T-pose calibration; each answered by a rumble pulse), finish takes whose data is in,
-and refresh the per-source status line. Nothing here keys live: every device sample goes
-to the `Recorder` from the reader threads; while a take records, a pump now and then maps
-the frames whose samples are all in (one `map_batch` a second), so at stop only the last
-frames are mapped and one Action is written in bulk (`recorder.write_take_action`).
+and refresh the per-source status line. `calibrate_glove` captures a data glove's open hand
+and fist from its newest raw readings; from then on the glove source sends 0..1 curls, and
+the calibration is stored with the T-pose one (on the armature and in the performer file).
+
+Nothing here keys live: every device sample goes to the `Recorder` from the reader threads;
+while a take records, a pump now and then maps the frames whose samples are all in (one
+`map_batch` a second), so at stop only the last frames are mapped and one Action is
+written in bulk (`recorder.write_take_action`).
 
 Session state lives in Python objects (`active_session()`), never in the Scene. Sessions
 stop cleanly on file load (`load_pre`), on disable (`unregister`) and on quit (`exit_pre`,
@@ -27,19 +31,20 @@ import math
 import os
 import pathlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 import bpy
 from bpy.app.handlers import persistent
 
-from ..solver import quat
 from ..solver.errors import SolverError
-from ..solver.mapping import TrackerMapper, VestCalibration, VestMapper, VEST_PARTS
-from ..solver.calibration import Calibration, TRACKED_PARTS
+from ..solver.mapping import GLOVE_CHANNELS, TrackerMapper, VestCalibration, VestMapper, VEST_PARTS
+from ..solver.calibration import Calibration, TRACKED_PARTS, arms_to_tpose
 from . import bone_map as bone_maps
 from . import recorder as rec
+from . import rig_profiles
+from .devices.glove import FingerCalibration
 from .devices.replay import ReplaySource
 from .devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 from .devices.source import SourceState
@@ -66,6 +71,14 @@ PREMAP_PERIOD_S = 0.5
 #: performer calibration files
 PERFORMER_FORMAT = "demoblend-performer"
 PERFORMER_VERSION = 1
+
+#: raw readings one glove capture averages (a quarter second of a 60 Hz glove)
+GLOVE_CAPTURE_READINGS = 15
+#: the two hand poses a glove calibration captures, and the FingerCalibration method of each
+GLOVE_POSES = {"OPEN": ("open hand", "capture_open"), "FIST": ("fist", "capture_fist")}
+
+#: the glove channels that carry finger curls -> the hand's side
+FINGER_CHANNELS = {channel: side for side, channel in GLOVE_CHANNELS.items()}
 
 # What each controller button does; names as `devices.wiimote.BUTTON_BITS`.
 CONTROLLER_ACTIONS = {"a": "record", "b": "param", "home": "calibrate"}
@@ -164,31 +177,14 @@ def armature_bone_map(obj):
     return mapping
 
 
-def rig_tpose(skeleton, bone_map, rest_pose_kind):
-    """Local rotations (J, 4) that lift an A-pose rig's arms to a T-pose, or None.
+#: rest poses whose arms are not level: such a rig is calibrated against its arms lifted
+LIFTED_REST_POSES = (rig_profiles.A_POSE, rig_profiles.OTHER_POSE)
 
-    Each upper arm swings (about the body's forward axis) until its shoulder -> wrist line
-    is horizontal, keeping its direction round the body; the forearm and hand follow.
-    A T-posed or unmeasured rig is calibrated against its rest pose as it is.
-    """
-    if rest_pose_kind not in ("A_POSE", "OTHER"):
-        return None
-    pose = skeleton.rest_pose()
-    positions, rotations = skeleton.fk(pose)
-    for side in ("L", "R"):
-        upper, hand = bone_map.get(f"upper_arm.{side}"), bone_map.get(f"hand.{side}")
-        if not upper or not hand:
-            continue
-        j, h = skeleton.index(upper), skeleton.index(hand)
-        arm = positions[h] - positions[j]
-        level = np.array([arm[0], arm[1], 0.0])
-        if np.linalg.norm(level) < 1e-6:
-            continue
-        level *= np.linalg.norm(arm) / np.linalg.norm(level)
-        swing = quat.between_vectors(arm, level)
-        # the pose channel is in the bone's own rest frame: conjugate the world swing into it
-        pose[j] = quat.normalize(quat.multiply(quat.multiply(quat.conjugate(rotations[j]), swing), rotations[j]))
-    return pose
+
+def rig_tpose(skeleton, bone_map, rest_pose_kind):
+    """The rig's T-pose as local rotations (J, 4) when its rest pose is not one, else None
+    (a T-posed or unmeasured rig is calibrated against its rest pose as it is)."""
+    return arms_to_tpose(skeleton, bone_map) if rest_pose_kind in LIFTED_REST_POSES else None
 
 
 def stored_calibration(obj):
@@ -235,19 +231,83 @@ def _tpose_from_json(data):
     return out
 
 
-def write_performer_file(path, calibration, tpose, *, performer="", rig="", origin=""):
-    """A performer calibration file: the calibration and the raw T-pose it came from (JSON).
+def stored_glove_calibration(obj):
+    """{glove channel: {'open': [...], 'fist': [...]}} stored on the armature ({} when none)."""
+    text = obj.data.demoblend_calibration.glove
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise CaptureError(f"the glove calibration stored on '{obj.name}' is not valid JSON ({exc}): "
+                           "capture the open hand and the fist again") from None
+    return data if isinstance(data, dict) else {}
+
+
+def stored_gloves_or_empty(obj):
+    """The armature's glove calibration ({} when none or damaged): a damaged one is left out
+    (and logged) rather than costing a T-pose calibration or a take being processed."""
+    try:
+        return stored_glove_calibration(obj) if obj is not None else {}
+    except CaptureError as exc:
+        log.warning("%s", exc)
+        return {}
+
+
+def store_glove_calibration(obj, gloves):
+    """Save the gloves' open-hand / fist readings on the armature, beside its T-pose calibration."""
+    obj.data.demoblend_calibration.glove = json.dumps(gloves, sort_keys=True) if gloves else ""
+
+
+def normalise_take_gloves(take, gloves):
+    """`take` with its raw (uncalibrated) glove readings turned into curls through `gloves`
+    ({channel: open/fist dict}), so a take recorded before the glove was calibrated re-solves
+    with its fingers; the take itself when nothing changes."""
+    calibrations = {channel: FingerCalibration.from_dict(values) for channel, values in gloves.items()
+                    if channel in FINGER_CHANNELS}
+    calibrations = {channel: c for channel, c in calibrations.items() if c.complete}
+    if not calibrations:
+        return take
+    samples, changed = [], 0
+    for sample in take.samples:
+        calibration = calibrations.get(sample.channel)
+        if calibration is not None and sample.kind is Kind.SCALARS and sample.flags & FLAG_UNCALIBRATED:
+            sample = replace(sample, data=tuple(calibration.normalise(sample.data)),
+                             flags=sample.flags & ~FLAG_UNCALIBRATED)
+            changed += 1
+        samples.append(sample)
+    return replace(take, samples=samples) if changed else take
+
+
+def write_performer_file(path, calibration, tpose, *, performer="", rig="", origin="", glove=None):
+    """A performer calibration file: the calibration, the raw T-pose it came from and the
+    gloves' open-hand / fist readings (JSON).
 
     The raw T-pose lets the same performer be calibrated onto another rig later.
     """
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": PERFORMER_FORMAT, "version": PERFORMER_VERSION, "created_utc": _utc_now(),
         "performer": performer, "rig": rig, "origin": origin,
         "kind": "vest" if isinstance(calibration, VestCalibration) else "trackers",
-        "calibration": calibration.to_dict(), "tpose": _tpose_json(tpose or {}),
+        "calibration": calibration.to_dict(), "tpose": _tpose_json(tpose or {}), "glove": dict(glove or {}),
     }
+    return _write_json_atomically(path, payload)
+
+
+def update_performer_glove(path, glove):
+    """Put the gloves' calibration into an existing performer file; False when there is none
+    yet (the next T-pose calibration writes it with the gloves)."""
+    if path is None or not os.path.isfile(path):
+        return False
+    payload = read_performer_file(path)
+    payload["glove"] = dict(glove)
+    _write_json_atomically(path, payload)
+    return True
+
+
+def _write_json_atomically(path, payload):
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(payload, indent=1, sort_keys=True), encoding="utf-8")
     os.replace(tmp, path)  # never a half-written calibration
@@ -453,17 +513,15 @@ class LiveSession:
         self.kind = kind or "trackers"
         self.rest_pose_kind = obj.data.demoblend_bone_map.rest_pose
         self.messages = []         # (level, text) for the operator to report
-        try:
-            self.mapping = Mapping(self.bridge.skeleton, self.bone_map, self.kind, calibration, self.rest_pose_kind,
-                                   position_part, tracker_point_offsets)
-        except SolverError as exc:
-            if calibration is None:
-                raise
-            # a calibration for other bones (renamed since): stream, and ask for a new T-pose
-            self.mapping = Mapping(self.bridge.skeleton, self.bone_map, self.kind, None, self.rest_pose_kind,
-                                   position_part, tracker_point_offsets)
-            self.messages.append(("WARNING", f"the stored calibration does not fit: {exc}"))
-            calibration = None
+        self.mapping = Mapping(self.bridge.skeleton, self.bone_map, self.kind, None, self.rest_pose_kind,
+                               position_part, tracker_point_offsets)
+        if calibration is not None:
+            try:
+                self.mapping.calibration = calibration
+            except SolverError as exc:
+                # a calibration for other bones (renamed since): stream, and ask for a new T-pose
+                self.messages.append(("WARNING", f"the stored calibration does not fit: {exc}"))
+                calibration = None
         self.timebase = rec.Timebase()
         for source in self.sources:
             if isinstance(source, ReplaySource) and source.speed not in (None, 1.0):
@@ -486,6 +544,7 @@ class LiveSession:
         self.calibrating = None
         self.takes = []            # names of the Actions written
         self.status = []
+        self.status_serial = 0     # counts status refreshes (the UI redraws its sidebar on a change)
         self.running = False
         self.stop_reason = ""
         self.poses_written = 0
@@ -503,6 +562,10 @@ class LiveSession:
         self._closing = []         # stopped takes waiting for their last samples
         self._warned = set()
         self._presses = []         # (action, t_ns, device, source) of controller presses, in order
+        try:
+            self.apply_glove_calibration(stored_glove_calibration(obj))
+        except CaptureError as exc:  # the gloves stream raw until captured again
+            self.messages.append(("WARNING", str(exc)))
 
     # -- life cycle -----------------------------------------------------------------------
 
@@ -515,7 +578,6 @@ class LiveSession:
             self.writer = TakeWriter(self.raw_take_path, self.sources,
                                      metadata={"armature": self.object_name, "performer": self.performer,
                                                "app": "DemoBlend"})
-        started = []
         self._started_ns = time.monotonic_ns()
         try:
             for source in self.sources:
@@ -525,10 +587,14 @@ class LiveSession:
                     source.add_sink(self.writer)
                 source.open()
                 source.start()
-                started.append(source)
         except Exception:
-            for source in started:
-                source.close()
+            # the source that failed may have opened its port or socket before failing:
+            # close them all (closing is idempotent), the first error is the one reported
+            self._close_sources()
+            for source in self.sources:
+                source.remove_sink(self._sinks.get(source.name))
+                if self.writer is not None:
+                    source.remove_sink(self.writer)
             if self.writer is not None:
                 self.writer.close()
             raise
@@ -539,38 +605,48 @@ class LiveSession:
         log.info("stream started on '%s' with %s", self.object_name, ", ".join(s.name for s in self.sources))
 
     def stop(self, reason="stopped", write=True):
-        """Stop the sources, finish a recording in progress (its Action when `write`), clean up."""
+        """Stop the sources, finish a recording in progress (its Action when `write`), clean up.
+
+        Whatever fails on the way (a device that will not close, a take that cannot be
+        written), every source, the raw take file and the hidden meshes are still released.
+        """
         if not self.running:
             return
         self.running = False
         self.stop_reason = reason
-        if self.recording is not None:
-            self._close_recording(self.now_ns(), reason)
-        if write and self._closing:
-            # what the devices sent up to now is still on its way: let it arrive (bounded)
-            deadline = time.monotonic() + FINALIZE_TIMEOUT_S
-            while not self._data_is_in(max(r.stop[0] for r in self._closing)) and time.monotonic() < deadline:
-                time.sleep(0.005)
+        try:
+            if self.recording is not None:
+                self._close_recording(self.now_ns(), reason)
+            if write and self._closing:
+                # what the devices sent up to now is still on its way: let it arrive (bounded)
+                deadline = time.monotonic() + FINALIZE_TIMEOUT_S
+                while not self._data_is_in(max(r.stop[0] for r in self._closing)) and time.monotonic() < deadline:
+                    time.sleep(0.005)
+            self._close_sources()  # joins the reader threads: every sample is in the recorder now
+            if self._closing and not write:
+                where = f" in the raw take {self.raw_take_path}" if self.raw_take_path else ""
+                self._message("WARNING", f"recording not written ({reason}); every sample is kept{where}")
+                self._closing.clear()
+            self._finalize_ready(force=True)
+            self._refresh_status(time.monotonic())
+        finally:
+            self._close_sources()
+            for source in self.sources:
+                source.remove_sink(self._sinks.get(source.name))
+                if self.writer is not None:
+                    source.remove_sink(self.writer)
+            if self.writer is not None:
+                self.writer.close()
+            self._restore_meshes()
+            _unregister_session(self)
+        log.info("stream on '%s' stopped: %s", self.object_name, reason)
+
+    def _close_sources(self):
         for source in self.sources:
             try:
-                source.close()  # joins the reader thread: every sample is in the recorder now
+                source.close()
             except Exception:  # noqa: BLE001 - one bad device must not keep the others open
                 log.exception("cannot close source %s", source.name)
-        if self._closing and not write:
-            where = f" in the raw take {self.raw_take_path}" if self.raw_take_path else ""
-            self._message("WARNING", f"recording not written ({reason}); every sample is kept{where}")
-            self._closing.clear()
-        self._finalize_ready(force=True)
-        self._refresh_status(time.monotonic())
-        for source in self.sources:
-            source.remove_sink(self._sinks.get(source.name))
-            if self.writer is not None:
-                source.remove_sink(self.writer)
-        if self.writer is not None:
-            self.writer.close()
-        self._restore_meshes()
-        _unregister_session(self)
-        log.info("stream on '%s' stopped: %s", self.object_name, reason)
 
     @property
     def finished(self):
@@ -612,12 +688,19 @@ class LiveSession:
                     self._latest_pose[sample.channel] = (sample.data[:3], sample.data[3:7])
                 elif kind is Kind.ORIENTATION:
                     self._latest_orientation[sample.channel] = sample.data[:4]
-                elif kind is Kind.SCALARS and sample.channel.startswith("glove"):
+                elif kind is Kind.SCALARS and sample.channel in FINGER_CHANNELS:  # not a 5DT's '.tilt'
                     if sample.flags & FLAG_UNCALIBRATED:
                         self._warn_once("glove", f"{sample.source}: the glove sends raw readings (not "
-                                                 "calibrated): the fingers stay as they are")
+                                                 "calibrated): the fingers stay as they are until its open "
+                                                 "hand and fist are captured (Calibrate panel)")
                     else:
                         self._latest_fingers[sample.channel] = sample.data
+                    side = FINGER_CHANNELS[sample.channel]
+                    if side not in self.mapping.live.fingers:
+                        self._warn_once(f"fingers.{side}", f"the bone map of '{self.object_name}' has no finger "
+                                                           f"bones of the {'left' if side == 'L' else 'right'} "
+                                                           f"hand: {sample.channel} moves nothing (assign them "
+                                                           "in the DemoBlend Rig panel)")
         if self.calibrating is not None:
             self._try_calibrate()
         if self._presses:
@@ -794,7 +877,7 @@ class LiveSession:
 
     def _mapped_stream(self, _source, channel, kind):
         if kind is Kind.SCALARS:
-            return channel in ("glove.L", "glove.R")
+            return channel in FINGER_CHANNELS
         if kind is Kind.POSE:
             return channel in self.mapping.parts or channel == self.mapping.position_part
         return kind is Kind.ORIENTATION and self.mapping.kind == "vest" and channel in self.mapping.parts
@@ -892,7 +975,7 @@ class LiveSession:
                               + (f", param frame {param_frame}" if param_frame else "")
                               + (f" ({reason})" if "stopped by" not in reason else ""))
         if self.push_undo:
-            _push_undo(f"DemoBlend: record {action.name}")
+            push_undo_step(f"DemoBlend: record {action.name}")
         return action
 
     def _take_start_ns(self):
@@ -952,12 +1035,72 @@ class LiveSession:
         path = ""
         if self.performer_path is not None:
             path = str(write_performer_file(self.performer_path, calibration, tpose, performer=self.performer,
-                                            rig=self.object_name, origin=origin))
+                                            rig=self.object_name, origin=origin,
+                                            glove=stored_gloves_or_empty(obj)))
         if obj is not None:
             store_calibration(obj, calibration, origin=origin, performer=self.performer, filepath=path, tpose=tpose)
         self._message("INFO", f"calibrated '{self.object_name}' ({origin})"
                               + (f"; performer file {path}" if path else ""))
         return calibration
+
+    # -- glove calibration ----------------------------------------------------------------
+
+    def glove_inputs(self):
+        """[(source, channel)] of the gloves this session can calibrate: the sources that
+        normalise their readings through a FingerCalibration and keep the raw ones."""
+        out = []
+        for source in self.sources:
+            parser = getattr(source, "parser", None)
+            if isinstance(getattr(parser, "calibration", None), FingerCalibration) and hasattr(parser, "recent_raw"):
+                out.append((source, parser.channel))
+        return out
+
+    def apply_glove_calibration(self, gloves):
+        """Give each glove source its stored open-hand / fist readings ({channel: dict})."""
+        for source, channel in self.glove_inputs():
+            if channel in gloves:
+                # one attribute swap: the reader thread normalises with the old or the new map
+                source.parser.calibration = FingerCalibration.from_dict(gloves[channel])
+
+    def calibrate_glove(self, pose):
+        """Capture the open hand ('OPEN') or the fist ('FIST') from every glove's newest raw
+        readings; store them on the armature and in the performer file. -> {channel: complete}"""
+        if pose not in GLOVE_POSES:
+            raise CaptureError(f"glove pose must be one of {', '.join(GLOVE_POSES)}, not {pose!r}")
+        what, method = GLOVE_POSES[pose]
+        inputs = self.glove_inputs()
+        if not inputs:
+            raise CaptureError("no data glove to calibrate in this stream: enable the 5DT or CSV glove in the "
+                               "DemoBlend Devices panel")
+        obj = self.object
+        if obj is None:
+            raise CaptureError(f"armature '{self.object_name}' is gone")
+        captures = []
+        for source, channel in inputs:
+            readings = source.parser.recent_raw(GLOVE_CAPTURE_READINGS)
+            if source.state not in (SourceState.STREAMING, SourceState.STALE) or not readings:
+                raise CaptureError(f"{source.name} ({channel}) sends no readings ({source.state.value}): "
+                                   "is the glove connected?")
+            captures.append((source, channel, readings))
+        gloves = stored_gloves_or_empty(obj)  # a damaged stored one is replaced by this capture
+        done = {}
+        for source, channel, readings in captures:  # every glove checked first: all or nothing
+            calibration = source.parser.calibration
+            getattr(calibration, method)(readings)
+            gloves[channel] = calibration.to_dict()
+            done[channel] = calibration.complete
+        store_glove_calibration(obj, gloves)
+        try:
+            in_file = update_performer_glove(self.performer_path, gloves)
+        except CaptureError as exc:  # the armature has it: the next T-pose calibration rewrites the file
+            in_file = False
+            self._message("WARNING", f"performer file not updated: {exc}")
+        for channel, complete in done.items():
+            step = "the fingers follow the glove" if complete else \
+                f"now capture the {'fist' if pose == 'OPEN' else 'open hand'}"
+            self._message("INFO", f"{channel}: {what} captured; {step}"
+                                  + (f" (saved in {self.performer_path})" if in_file else ""))
+        return done
 
     # -- status, meshes, messages ---------------------------------------------------------
 
@@ -973,6 +1116,7 @@ class LiveSession:
             lines.append(SourceStatus(source.name, source.source_type, source.state.value, source.state_reason,
                                       rate, _drops(source), received))
         self.status = lines
+        self.status_serial += 1
 
     def _deforming_meshes(self, obj):
         out = []
@@ -1103,11 +1247,15 @@ def session_from_settings(context, obj):
     performer_path = None
     if settings.save_performer_file:
         performer_path = performer_file_path(settings)
-    session = LiveSession(obj, sources, calibration=stored_or_none(obj, kind), kind=kind, raw_take_path=raw,
+    calibration = stored_or_none(obj, kind)
+    session = LiveSession(obj, sources, calibration=calibration, kind=kind, raw_take_path=raw,
                           take_prefix=settings.take_prefix or "Take", hide_meshes=settings.hide_deforming_meshes,
                           performer=settings.performer, performer_path=performer_path, source_types=types,
                           take_file=take_file if not live else None, position_part=position_part,
                           tracker_point_offsets=offsets)
+    if calibration is None and obj.data.demoblend_calibration.data:
+        session.messages.append(("WARNING", f"the calibration stored on '{obj.name}' does not fit this {kind} "
+                                            "stream: stand in a T-pose and calibrate"))
     return session
 
 
@@ -1210,7 +1358,7 @@ def calibrate_take_file(obj, path, performer_path=None, performer=""):
     file = ""
     if performer_path is not None:
         file = str(write_performer_file(performer_path, calibration, tpose, performer=performer, rig=obj.name,
-                                        origin=origin))
+                                        origin=origin, glove=stored_gloves_or_empty(obj)))
     store_calibration(obj, calibration, origin=origin, performer=performer, filepath=file, tpose=tpose)
     _adopt(obj, calibration, origin)
     return calibration, file
@@ -1218,6 +1366,7 @@ def calibrate_take_file(obj, path, performer_path=None, performer=""):
 
 def load_calibration_file(obj, path):
     """Put a performer file's calibration on `obj`; re-measured from its T-pose for another rig."""
+    path = os.fspath(path)
     payload = read_performer_file(path)
     kind = "vest" if payload.get("kind") == "vest" else "trackers"
     mapping = _mapping_for(obj, kind)
@@ -1235,11 +1384,15 @@ def load_calibration_file(obj, path):
     origin = f"{os.path.basename(path)} ({payload.get('origin') or 'performer file'})"
     store_calibration(obj, calibration, origin=origin, performer=payload.get("performer", ""), filepath=path,
                       tpose=tpose or None)
-    _adopt(obj, calibration, origin)
+    gloves = payload.get("glove") or {}
+    if gloves:
+        store_glove_calibration(obj, gloves)
+        how += f"; {', '.join(sorted(gloves))} calibrated"
+    _adopt(obj, calibration, origin, gloves)
     return how
 
 
-def _adopt(obj, calibration, origin):
+def _adopt(obj, calibration, origin, gloves=None):
     """A running stream on `obj` maps with the new calibration from its next tick."""
     session = active_session()
     if session is not None and session.object_name == obj.name:
@@ -1248,6 +1401,8 @@ def _adopt(obj, calibration, origin):
             session.calibration_origin = origin
         except SolverError as exc:
             session._message("WARNING", f"the running stream keeps its calibration: {exc}")
+        if gloves:
+            session.apply_glove_calibration(gloves)
 
 
 def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None, timeout_s=600.0,
@@ -1261,7 +1416,7 @@ def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None,
     """
     if active_session() is not None:
         raise CaptureError("a stream is already running: stop it first")
-    take = load_take(path)
+    take = normalise_take_gloves(load_take(path), stored_gloves_or_empty(obj))
     mapping = mapping_for_take(obj, take)
     kind = mapping.kind
     types, _offsets = take_setup(take)
@@ -1307,7 +1462,7 @@ def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None,
         path = ""
         if performer_path is not None:
             path = str(write_performer_file(performer_path, cal, tpose, performer=performer, rig=obj.name,
-                                            origin=origin))
+                                            origin=origin, glove=stored_gloves_or_empty(obj)))
         store_calibration(obj, cal, origin=origin, performer=performer, filepath=path, tpose=tpose)
     return session
 
@@ -1362,7 +1517,8 @@ def stop_all(reason, write=True):
         _unregister_session(session)
 
 
-def _push_undo(message):
+def push_undo_step(message):
+    """One undo step for data written outside an UNDO operator (a take recorded while streaming)."""
     try:
         bpy.ops.ed.undo_push(message=message)
     except RuntimeError as exc:  # no window context (a script): nothing to push to
@@ -1390,8 +1546,15 @@ def _undo_post(*_args):
         obj = session.object
         if obj is None:
             session.stop("the armature is gone after undo", write=False)
+            session._message("ERROR", f"stream stopped: armature '{session.object_name}' is gone after undo")
         elif not session.bridge.matches(obj):
-            session.bridge = RigBridge(obj)
+            bridge = RigBridge(obj)
+            if bridge.skeleton.names != session.mapping.skeleton.names:
+                # the mapping was built for the bones before the undo: it would pose the wrong ones
+                session.stop("the armature's bones changed with undo")
+                session._message("ERROR", f"stream stopped: the bones of '{session.object_name}' changed with undo")
+            else:
+                session.bridge = bridge  # the same bones, another rotation mode
 
 
 @persistent

@@ -3,8 +3,8 @@
 ``Scene.demoblend_capture`` holds which devices a scene streams from and how (ports,
 addresses, body-part mappings, take folder, options): it is project configuration, saved
 with the .blend. ``Armature.demoblend_calibration`` holds the T-pose calibration the rig
-was last calibrated with (JSON), so a reloaded file streams and re-solves takes without
-calibrating again. What a running stream knows (sources, status, the recording) is never
+was last calibrated with and the data gloves' open-hand / fist readings (JSON), so a
+reloaded file streams and re-solves takes without calibrating again. What a running stream knows (sources, status, the recording) is never
 stored here: it lives in `capture.LiveSession`.
 """
 
@@ -118,6 +118,8 @@ class DemoBlendCalibrationStore(bpy.types.PropertyGroup):
     filepath: bpy.props.StringProperty(
         name="Performer File", description="The performer calibration file written with it", subtype="FILE_PATH")
     created: bpy.props.StringProperty(name="Created", description="When it was measured (UTC)")
+    glove: bpy.props.StringProperty(
+        name="Glove", description="The data gloves' open-hand and fist readings per glove channel (JSON)")
 
 
 classes = (DemoBlendCaptureSettings, DemoBlendCalibrationStore)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..solver import quat
+from ..solver.mapping import GLOVE_CHANNELS
 from .devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 
 log = logging.getLogger(__package__)
@@ -531,7 +532,7 @@ def resample_frames(segment, t0_ns, fps, k0, k1):
         orientations[channel] = resample_rotations(times, quat.normalize(values[:, :4]), grid_f)
         sources[channel] = source
     for channel, (source, times, values) in segment.channels({Kind.SCALARS}).items():
-        if not channel.startswith("glove"):
+        if channel not in GLOVE_CHANNELS.values():  # finger curls only (not a 5DT's raw '.tilt')
             continue
         width = int(np.sum(~np.isnan(values[0]))) if len(values) else 0
         scalars[channel] = resample_positions(times, values[:, :max(width, 1)], grid_f)

@@ -84,12 +84,24 @@ class DEMOBLEND_OT_bone_map_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class DEMOBLEND_OT_bone_map_spine_add(bpy.types.Operator):
-    """Add a spine bone to the chain, after the selected spine entry"""
+class DEMOBLEND_OT_bone_map_spine_edit(bpy.types.Operator):
+    """Add a spine bone to the chain after the selected spine entry, or remove the selected one"""
 
-    bl_idname = "demoblend.bone_map_spine_add"
-    bl_label = "Add Spine Bone"
+    bl_idname = "demoblend.bone_map_spine_edit"
+    bl_label = "Edit Spine Chain"
     bl_options = {"REGISTER", "UNDO"}
+
+    action: bpy.props.EnumProperty(
+        name="Action",
+        items=(("ADD", "Add", "Add an empty spine entry after the selected one (or after the last)"),
+               ("REMOVE", "Remove", "Remove the selected spine entry (the last one is emptied instead)")),
+        default="ADD",
+    )
+
+    @classmethod
+    def description(cls, _context, properties):
+        return ("Add a spine bone to the chain, after the selected spine entry" if properties.action == "ADD"
+                else "Remove the selected spine bone from the chain")
 
     @classmethod
     def poll(cls, context):
@@ -98,47 +110,17 @@ class DEMOBLEND_OT_bone_map_spine_add(bpy.types.Operator):
     def execute(self, context):
         obj = bone_map.target_armature(context)
         stored = obj.data.demoblend_bone_map
+        edit = bone_map.add_spine_bone if self.action == "ADD" else bone_map.remove_spine_bone
         try:
-            stored.active_role_index = bone_map.add_spine_bone(obj, stored.active_role_index)
+            stored.active_role_index = edit(obj, stored.active_role_index)
         except Exception as exc:  # noqa: BLE001
             return report_exception(self, exc)
-        return {"FINISHED"}
-
-
-class DEMOBLEND_OT_bone_map_spine_remove(bpy.types.Operator):
-    """Remove the selected spine bone from the chain"""
-
-    bl_idname = "demoblend.bone_map_spine_remove"
-    bl_label = "Remove Spine Bone"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        obj = _poll_target(cls, context, need_map=True)
-        if obj is None:
-            return False
-        stored = obj.data.demoblend_bone_map
-        index = stored.active_role_index
-        if not (0 <= index < len(stored.roles)) or stored.roles[index].role != bone_map.SPINE:
-            cls.poll_message_set("Select a spine entry of the bone map")
-            return False
-        return True
-
-    def execute(self, context):
-        obj = bone_map.target_armature(context)
-        stored = obj.data.demoblend_bone_map
-        try:
-            bone_map.remove_spine_bone(obj, stored.active_role_index)
-        except Exception as exc:  # noqa: BLE001
-            return report_exception(self, exc)
-        stored.active_role_index = min(stored.active_role_index, len(stored.roles) - 1)
         return {"FINISHED"}
 
 
 classes = (
     DEMOBLEND_OT_bone_map_detect,
     DEMOBLEND_OT_bone_map_clear,
-    DEMOBLEND_OT_bone_map_spine_add,
-    DEMOBLEND_OT_bone_map_spine_remove,
+    DEMOBLEND_OT_bone_map_spine_edit,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,5 +1,6 @@
-"""Operators of the live capture: stream (modal; execute runs a take file), record, calibrate."""
+"""Operators of the live capture: stream (modal; execute runs a take file), record, calibrate (T-pose, glove)."""
 
+import math
 import os
 
 import bpy
@@ -97,7 +98,7 @@ class DEMOBLEND_OT_stream(bpy.types.Operator):
             return report_exception(self, exc)
         _report_messages(self, [m for m in session.pop_messages() if m[0] != "INFO"])
         if session.takes:
-            capture._push_undo(f"DemoBlend: {len(session.takes)} takes")
+            capture.push_undo_step(f"DemoBlend: {len(session.takes)} takes")
         source = os.path.basename(self.take) if self.take else "the devices"
         self.report({"INFO"}, f"Streamed {source} onto '{obj.name}': {len(session.takes)} takes recorded"
                               + (f" ({session.takes[0]} ... {session.takes[-1]})" if session.takes else ""))
@@ -148,9 +149,16 @@ class DEMOBLEND_OT_stream(bpy.types.Operator):
         return {"PASS_THROUGH"} if what == "PASS" else {"RUNNING_MODAL"}
 
     def _redraw(self, context):
+        """The viewports show the new pose every tick; the sidebar (source status, takes)
+        only when the session refreshed it, not at the timer's rate."""
+        serial = self._session.status_serial
+        sidebar = serial != getattr(self, "_drawn_status", None)
+        self._drawn_status = serial
         for area in context.screen.areas if context.screen else ():
             if area.type == "VIEW_3D":
-                area.tag_redraw()
+                for region in area.regions:
+                    if region.type == "WINDOW" or (sidebar and region.type == "UI"):
+                        region.tag_redraw()
 
     def _finish(self, context):
         timer = getattr(self, "_timer", None)
@@ -279,7 +287,7 @@ class DEMOBLEND_OT_calibrate(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        if event.type == "ESC":
+        if event.type == "ESC" and event.value == "PRESS":
             self._end(context)
             self.report({"INFO"}, "Calibration cancelled")
             return {"CANCELLED"}
@@ -292,7 +300,8 @@ class DEMOBLEND_OT_calibrate(bpy.types.Operator):
             self.report({"ERROR"}, "The stream stopped during the countdown")
             return {"CANCELLED"}
         if self._left > 1e-6:
-            context.area.header_text_set(f"T-pose in {self._left:.0f} s ...") if context.area else None
+            if context.area:
+                context.area.header_text_set(f"T-pose in {math.ceil(self._left - 1e-6)} s ...")
             return {"RUNNING_MODAL"}
         self._end(context)
         # the stream's next pumps finish it once the half second after now has arrived
@@ -301,9 +310,55 @@ class DEMOBLEND_OT_calibrate(bpy.types.Operator):
         return {"FINISHED"}
 
     def _end(self, context):
-        context.window_manager.event_timer_remove(self._timer)
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
         if context.area:
             context.area.header_text_set(None)
+
+    def cancel(self, context):
+        # Blender ends the countdown (a file load, the window closing): its timer goes with it
+        self._end(context)
+
+
+class DEMOBLEND_OT_glove_calibrate(bpy.types.Operator):
+    """Capture the performer's open hand or fist from the streaming data glove; with both, the fingers follow it"""
+
+    bl_idname = "demoblend.glove_calibrate"
+    bl_label = "Calibrate Glove"
+    bl_options = {"REGISTER", "UNDO"}
+
+    pose: bpy.props.EnumProperty(
+        name="Hand Pose",
+        description="Which hand pose the performer holds now",
+        items=(("OPEN", "Open Hand", "The hand open and relaxed, fingers straight: every finger's 0"),
+               ("FIST", "Fist", "The hand closed in a fist: every finger's 1")),
+        default="OPEN")
+
+    @classmethod
+    def description(cls, _context, properties):
+        return ("Capture the open hand (fingers straight) from the streaming glove" if properties.pose == "OPEN"
+                else "Capture the fist from the streaming glove")
+
+    @classmethod
+    def poll(cls, context):
+        session = capture.active_session()
+        if session is None:
+            cls.poll_message_set("Start the stream (with a data glove) first")
+            return False
+        if not session.glove_inputs():
+            cls.poll_message_set("The running stream has no data glove to calibrate (5DT or CSV, Devices panel)")
+            return False
+        return True
+
+    def execute(self, context):
+        session = capture.active_session()
+        try:
+            session.calibrate_glove(self.pose)
+        except Exception as exc:  # noqa: BLE001
+            return report_exception(self, exc)
+        _report_messages(self, session.pop_messages())
+        return {"FINISHED"}
 
 
 class DEMOBLEND_OT_calibration_load(bpy.types.Operator):
@@ -341,6 +396,7 @@ classes = (
     DEMOBLEND_OT_stream_stop,
     DEMOBLEND_OT_record,
     DEMOBLEND_OT_calibrate,
+    DEMOBLEND_OT_glove_calibrate,
     DEMOBLEND_OT_calibration_load,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -95,6 +95,27 @@ class DEMOBLEND_PT_capture_calibrate(_CapturePanel, bpy.types.Panel):
         if settings.use_replay and settings.replay_path:
             op = layout.operator("demoblend.calibrate", text="From the Take's T-Pose", icon="FILE_MOVIE")
             op.take = settings.replay_path
+        _draw_glove(layout, obj, capture.active_session())
+
+
+def _draw_glove(layout, obj, session):
+    """The glove's open-hand / fist captures: which gloves have both, and the two buttons."""
+    try:
+        gloves = capture.stored_glove_calibration(obj)
+    except capture.CaptureError:
+        gloves = {}
+    inputs = session.glove_inputs() if session is not None else []
+    if not gloves and not inputs:
+        return
+    box = layout.box()
+    for channel, values in sorted(gloves.items()):
+        complete = bool(values.get("open")) and bool(values.get("fist"))
+        box.label(text=f"{channel}: " + ("open hand and fist captured" if complete else "half captured"),
+                  icon="CHECKMARK" if complete else "ERROR")
+    if inputs:
+        row = box.row(align=True)
+        row.operator("demoblend.glove_calibrate", text="Open Hand", icon="VIEW_PAN").pose = "OPEN"
+        row.operator("demoblend.glove_calibrate", text="Fist", icon="HAND").pose = "FIST"
 
 
 class DEMOBLEND_PT_capture_stream(_CapturePanel, bpy.types.Panel):

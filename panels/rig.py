@@ -65,8 +65,11 @@ class DEMOBLEND_PT_rig(bpy.types.Panel):
         row = layout.row()
         row.template_list("DEMOBLEND_UL_bone_roles", "", stored, "roles", stored, "active_role_index", rows=8)
         side = row.column(align=True)
-        side.operator("demoblend.bone_map_spine_add", text="", icon="ADD")
-        side.operator("demoblend.bone_map_spine_remove", text="", icon="REMOVE")
+        side.operator("demoblend.bone_map_spine_edit", text="", icon="ADD").action = "ADD"
+        sub = side.column(align=True)
+        index = stored.active_role_index
+        sub.enabled = 0 <= index < len(stored.roles) and stored.roles[index].role == bone_map.SPINE
+        sub.operator("demoblend.bone_map_spine_edit", text="", icon="REMOVE").action = "REMOVE"
 
         missing = bone_map.missing_roles(obj)
         if missing:

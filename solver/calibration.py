@@ -41,7 +41,8 @@ rotations {part: bone world rotation}, positions {part: bone head target}, shoul
 bone_map, include_neck=True)``; ``distribute_spine(chain, rotations, head_rotation) ->
 new local rotations``. Pieces: ``scale_factor``, ``shoulder_point``, ``mounting_offset``,
 ``apply_mounting_offset``, ``heading``, ``yaw_between``, ``average_pose``,
-``local_channels(skeleton, joint, world_position, world_rotation, parent_position,
+``arms_to_tpose(skeleton, bone_map, up=(0, 0, 1))`` (an A-pose rig's T-pose as local
+rotations, the ``rig_rotations`` of `calibrate`), ``local_channels(skeleton, joint, world_position, world_rotation, parent_position,
 parent_rotation) -> (location, rotation_quaternion)``.
 
 A live frame is: ``m = map_frame(cal, samples)``; ``translations[root], pose[root] =
@@ -130,6 +131,35 @@ def average_pose(positions, rotations):
         raise SolverError("no samples to average")
     aligned = quat.hemisphere_align(rotations, rotations[0])
     return positions.mean(axis=0), quat.normalize(aligned.mean(axis=0))
+
+
+def arms_to_tpose(skeleton, bone_map, up=(0.0, 0.0, 1.0)):
+    """Local rotations (J, 4) that lift a rig's arms from their rest pose to a T-pose.
+
+    For an A-posed rig (arms lowered at rest): each upper arm swings, about the horizontal
+    axis across its own vertical plane, until its shoulder -> wrist line is horizontal,
+    keeping its direction round the body; the forearm and hand follow unbent. A side
+    without upper arm or hand roles, or whose arm points straight up or down, stays at rest.
+    The result is the rig's T-pose for `calibrate` (``rig_rotations``).
+    """
+    up = np.asarray(up, dtype=float)
+    up = up / np.linalg.norm(up)
+    pose = skeleton.rest_pose()
+    positions, rotations = skeleton.fk(pose)
+    for side in ("L", "R"):
+        upper, hand = bone_map.get(f"upper_arm.{side}"), bone_map.get(f"hand.{side}")
+        if not upper or not hand:
+            continue
+        j, h = skeleton.index(upper), skeleton.index(hand)
+        arm = positions[h] - positions[j]
+        level = arm - np.dot(arm, up) * up
+        if np.linalg.norm(level) < 1e-6:
+            continue
+        level *= np.linalg.norm(arm) / np.linalg.norm(level)
+        swing = quat.between_vectors(arm, level)
+        # a pose channel lives in the bone's rest frame: conjugate the world swing into it
+        pose[j] = quat.normalize(quat.multiply(quat.multiply(quat.conjugate(rotations[j]), swing), rotations[j]))
+    return pose
 
 
 def local_channels(skeleton, joint, world_position, world_rotation, parent_position=None,

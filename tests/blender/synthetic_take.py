@@ -7,7 +7,7 @@ layer's TakeWriter like a live session would. Pure Python: importable without bp
 
 import math
 
-from demoblend_addon.devices.sample import Kind, Sample
+from demoblend_addon.devices.sample import FLAG_UNCALIBRATED, Kind, Sample
 from demoblend_addon.devices.takefile import TakeWriter
 from demoblend_addon.devices.wiimote import button_bits, samples_for_button_changes
 
@@ -48,7 +48,9 @@ def hand_r_at(t, demos):
     return HAND_R
 
 
-def samples(n_demos=2, tracker_source="trackers", glove=True, wiimote=True):
+def samples(n_demos=2, tracker_source="trackers", glove=True, wiimote=True, glove_raw_scale=None):
+    """The take's samples and its demonstrations; with `glove_raw_scale`, the glove sends raw
+    readings (curl x scale, flagged uncalibrated) as a glove not calibrated yet does."""
     demos = demonstrations(n_demos)
     duration = demos[-1][2] + GAP_S
     out = []
@@ -69,8 +71,11 @@ def samples(n_demos=2, tracker_source="trackers", glove=True, wiimote=True):
         for k in range(int(duration * GLOVE_HZ)):
             t = k / GLOVE_HZ
             curl = 0.5 + 0.4 * math.sin(2 * math.pi * 0.3 * t)
-            out.append(Sample("glove", "glove.R", T0_NS + int(round(t * 1e9)), None, k, Kind.SCALARS,
-                              (curl,) * 5))
+            if glove_raw_scale is None:
+                data, flags = (curl,) * 5, 0
+            else:
+                data, flags = (curl * glove_raw_scale,) * 5, FLAG_UNCALIBRATED
+            out.append(Sample("glove", "glove.R", T0_NS + int(round(t * 1e9)), None, k, Kind.SCALARS, data, flags))
     if wiimote:
         states = [(T0_NS + int(HOME_S * 1e9), button_bits("home")), (T0_NS + int((HOME_S + 0.1) * 1e9), 0)]
         for start, stroke, end in demos:

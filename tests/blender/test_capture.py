@@ -221,20 +221,27 @@ def test_pointing_take_on_a_rigify_metarig_and_a_mixamo_named_rig(rigify_metarig
     assert any("mixamorig:RightForeArm" in fc.data_path for fc in bag.fcurves)
 
 
-def test_an_a_posed_rig_is_calibrated_against_its_arms_lifted_to_a_t_pose(rigify_metarig, m):
+def test_an_a_posed_rig_is_calibrated_against_its_arms_lifted_to_a_t_pose(rigify_metarig, rig, m):
+    # the lifting itself is pure math (tests/solver/test_mapping.py); here: a real A-posed
+    # metarig is detected as such and its mapping calibrates against the lifted arms
     _detect(rigify_metarig)
     assert rigify_metarig.data.demoblend_bone_map.rest_pose == "A_POSE"
     skeleton = m.capture.RigBridge(rigify_metarig).skeleton
     bone_map = m.capture.armature_bone_map(rigify_metarig)
-    tpose = m.capture.rig_tpose(skeleton, bone_map, "A_POSE")
+    mapping = m.capture.Mapping(skeleton, bone_map, "trackers", rest_pose_kind="A_POSE")
+    assert mapping.live.rig_tpose is not None
     rest_positions, _ = skeleton.fk(skeleton.rest_pose())
-    positions, _ = skeleton.fk(tpose)
+    positions, _ = skeleton.fk(mapping.live.rig_tpose)
     for side in "LR":
         shoulder, wrist = skeleton.index(bone_map[f"upper_arm.{side}"]), skeleton.index(bone_map[f"hand.{side}"])
         arm, rest_arm = positions[wrist] - positions[shoulder], rest_positions[wrist] - rest_positions[shoulder]
-        assert abs(arm[2]) < 1e-6 < abs(rest_arm[2])  # level now, lowered at rest
+        assert abs(arm[2]) < 1e-6 < 0.05 < abs(rest_arm[2])  # level now, lowered at rest
         assert np.isclose(np.linalg.norm(arm), np.linalg.norm(rest_arm))
-    assert m.capture.rig_tpose(skeleton, bone_map, "T_POSE") is None
+    # the T-posed sample rig is calibrated against its rest pose as it stands
+    assert rig.data.demoblend_bone_map.rest_pose == "T_POSE"
+    t_mapping = m.capture.Mapping(m.capture.RigBridge(rig).skeleton, m.capture.armature_bone_map(rig), "trackers",
+                                  rest_pose_kind="T_POSE")
+    assert t_mapping.live.rig_tpose is None
 
 
 def test_vest_take_yields_actions_through_the_vest_mapping(rig, takes, m):
@@ -254,6 +261,8 @@ def test_takes_survive_save_and_reload(rig, takes, m, tmp_path):
     before = {a.name: ([(mk.name, mk.frame) for mk in a.pose_markers], a["demoblend_calibration"],
                        tuple(a.frame_range)) for a in _actions("reaching_")}
     path = str(tmp_path / "takes.blend")
+    gloves = {"glove.R": {"open": [0.1, 0.2, 0.1, 0.1, 0.0], "fist": [0.9, 0.8, 0.9, 0.9, 1.0]}}
+    m.capture.store_glove_calibration(rig, gloves)
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.read_homefile(use_empty=True)
     assert not bpy.data.actions
@@ -263,6 +272,7 @@ def test_takes_survive_save_and_reload(rig, takes, m, tmp_path):
     assert after == before and len(after) >= 12
     obj = bpy.data.objects["DemoBlend Humanoid"]
     assert obj.data.demoblend_calibration.data  # the calibration too: the file re-solves takes later
+    assert m.capture.stored_glove_calibration(obj) == gloves  # and the glove's, for the next stream
 
 
 # ---------------------------------------------------------------------------------------
@@ -567,31 +577,56 @@ def test_the_controller_calibrates_records_and_marks_the_stroke_live(rig, m, tmp
         assert action["demoblend_calibration_origin"] == "wiimote Home"
 
 
-def test_undo_is_refused_while_streaming_and_a_menu_undo_does_not_break_it(rig, m, tmp_path):
+def _event(kind, value="PRESS", ctrl=False, shift=False):
+    """An event as the window manager hands it to a modal (background mode makes none)."""
+    return types.SimpleNamespace(type=kind, value=value, ctrl=ctrl, oskey=False, shift=shift)
+
+
+def _stream_operator(m, session):
+    """The streaming operator's own modal, cancel, _finish and _redraw on a stand-in instance
+    (an Operator cannot be instantiated outside bpy.ops): the session and a real window-manager
+    timer are set up as invoke() does; only report() is recorded."""
+    cls = m.ops.DEMOBLEND_OT_stream
+    methods = {name: getattr(cls, name) for name in ("modal", "cancel", "_finish", "_redraw")}
+    operator = type("StreamOperator", (), methods)()
+    operator.reports = []
+    operator.report = lambda level, text: operator.reports.append((level, text))
+    operator._session = session
+    operator._timer = bpy.context.window_manager.event_timer_add(m.ops.TIMER_STEP_S, window=None)
+    return operator
+
+
+def _tick_until(operator, done, timeout_s=10.0):
+    """Timer events into the modal until `done()`; each must keep it running."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, "timed out"
+        assert operator.modal(bpy.context, _event("TIMER")) == {"RUNNING_MODAL"}
+        time.sleep(0.002)
+
+
+def test_the_modal_refuses_undo_streams_on_timer_ticks_and_esc_keeps_the_take(rig, m, tmp_path):
     import synthetic_take
 
     path = tmp_path / "short.dbtake"
     synthetic_take.write(path, 1)
-    ops = m.ops
-    event = lambda kind, **mods: types.SimpleNamespace(type=kind, value="PRESS", ctrl=mods.get("ctrl", False),
-                                                       oskey=False, shift=mods.get("shift", False))
-    assert ops.classify_event(event("Z", ctrl=True)) == "UNDO"
-    assert ops.classify_event(event("Z", ctrl=True, shift=True)) == "UNDO"
-    assert ops.classify_event(event("ESC")) == "STOP"
-    assert ops.classify_event(event("TIMER")) == "TIMER"
-    assert ops.classify_event(event("MOUSEMOVE")) == "PASS"
+    classify = m.ops.classify_event
+    assert classify(_event("Z", ctrl=True)) == classify(_event("Z", ctrl=True, shift=True)) == "UNDO"
+    assert classify(_event("Z", value="RELEASE", ctrl=True)) == "PASS"
+    assert classify(_event("Z")) == "PASS"  # a plain Z is the user's
+    assert classify(_event("ESC")) == "STOP" and classify(_event("ESC", value="RELEASE")) == "PASS"
+    assert classify(_event("TIMER")) == "TIMER" and classify(_event("MOUSEMOVE")) == "PASS"
 
     session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
     session.start()
-    reports = []
-    modal_self = types.SimpleNamespace(_session=session, report=lambda level, text: reports.append((level, text)),
-                                       _redraw=lambda context: None, _finish=lambda context: None)
+    operator = _stream_operator(m, session)
     try:
-        # the streaming modal swallows Ctrl+Z with a message; the stream runs on
-        result = ops.DEMOBLEND_OT_stream.modal(modal_self, bpy.context, event("Z", ctrl=True))
-        assert result == {"RUNNING_MODAL"}
-        assert reports == [({"WARNING"}, ops.UNDO_REFUSED)]
-        assert ops.DEMOBLEND_OT_stream.modal(modal_self, bpy.context, event("TIMER")) == {"RUNNING_MODAL"}
+        # the timer ticks pump the session: the rig moves
+        _tick_until(operator, lambda: session.poses_written > 0)
+        # Ctrl+Z is swallowed with a message; the stream runs on
+        assert operator.modal(bpy.context, _event("Z", ctrl=True)) == {"RUNNING_MODAL"}
+        assert operator.reports == [({"WARNING"}, m.ops.UNDO_REFUSED)]
+        assert operator.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}
         # Edit > Undo from the menu cannot be refused: the stream survives it and keeps posing the rig
         bpy.ops.ed.undo_push(message="before")
         bpy.ops.ed.undo_push(message="after")
@@ -599,14 +634,105 @@ def test_undo_is_refused_while_streaming_and_a_menu_undo_does_not_break_it(rig, 
         assert session.running and m.capture.active_session() is session
         assert any("undo while streaming" in text for _l, text in session.pop_messages())
         written = session.poses_written
-        _pump_until(session, lambda: session.poses_written > written, 10.0)
-        # Esc during a recording stops the stream and keeps the take
+        _tick_until(operator, lambda: session.poses_written > written)
+        # Esc during a recording stops the stream, keeps the take and removes the timer
         assert session.start_recording(by="test")
-        _pump_until(session, lambda: session.poses_written > written + 5, 10.0)
-        assert ops.DEMOBLEND_OT_stream.modal(modal_self, bpy.context, event("ESC")) == {"FINISHED"}
-        assert not session.running and not source.running
+        _tick_until(operator, lambda: session.poses_written > written + 30)
+        assert operator.modal(bpy.context, _event("ESC")) == {"FINISHED"}
+        assert not session.running and not source.running and operator._timer is None
         assert session.takes == ["Take 001"]
-        assert bpy.data.actions["Take 001"]["demoblend_stop_reason"] == "Esc"
+        action = bpy.data.actions["Take 001"]
+        assert action["demoblend_stop_reason"] == "Esc" and action["demoblend_frames"] >= 5
+        assert any("recorded 'Take 001'" in text for _level, text in operator.reports)
+    finally:
+        session.stop("done")
+
+
+def test_a_cancelled_modal_writes_its_take_and_a_failing_tick_releases_the_devices(rig, m, tmp_path):
+    import synthetic_take
+
+    path = tmp_path / "short.dbtake"
+    synthetic_take.write(path, 1)
+    # Blender cancels a modal it ends itself (its window closes): the take recorded is kept
+    session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False,
+                                      take_prefix="Cancelled")
+    session.start()
+    operator = _stream_operator(m, session)
+    try:
+        assert session.start_recording(by="test")
+        _tick_until(operator, lambda: session.poses_written > 10)
+        operator.cancel(bpy.context)
+        assert not session.running and not source.running and operator._timer is None
+        assert session.takes == ["Cancelled 001"]
+    finally:
+        session.stop("done")
+
+    # a bug inside one tick: reported with the generic prefix, the stream stopped, every device closed
+    session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
+    session.start()
+    operator = _stream_operator(m, session)
+
+    def broken(*_args):
+        raise ZeroDivisionError("a bug in the mapping")
+
+    try:
+        _tick_until(operator, lambda: session.poses_written > 0)
+        session.mapping.map_live = broken
+        deadline = time.monotonic() + 10.0
+        result = {"RUNNING_MODAL"}
+        while result == {"RUNNING_MODAL"} and time.monotonic() < deadline:  # until a tick has new data
+            result = operator.modal(bpy.context, _event("TIMER"))
+            time.sleep(0.002)
+        assert result == {"CANCELLED"}
+        assert not session.running and not source.running and m.capture.active_session() is None
+        assert operator._timer is None
+        level, text = operator.reports[-1]
+        assert level == {"ERROR"} and text.startswith("DemoBlend internal error (ZeroDivisionError)")
+    finally:
+        session.stop("done")
+
+
+def test_the_calibrate_countdown_captures_the_t_pose_after_it_and_esc_cancels_it(rig, m, tmp_path):
+    import synthetic_take
+
+    path = tmp_path / "short.dbtake"
+    synthetic_take.write(path, 1)
+    take = m.capture.load_take(path)
+    source_types, offsets = m.capture.take_setup(take)
+    source = m.replay.ReplaySource(take, speed=1.0, loop=True)
+    session = m.capture.LiveSession(rig, [source], controller=False, push_undo=False, source_types=source_types,
+                                    tracker_point_offsets=offsets)
+    cls = m.ops.DEMOBLEND_OT_calibrate
+    methods = {name: getattr(cls, name) for name in ("modal", "cancel", "_end")}
+
+    def countdown(seconds):
+        """The operator's own modal on a stand-in instance, set up as its invoke() does."""
+        operator = type("CalibrateOperator", (), methods)()
+        operator.reports = []
+        operator.report = lambda level, text: operator.reports.append((level, text))
+        operator._left = seconds
+        operator._timer = bpy.context.window_manager.event_timer_add(0.1, window=None)
+        return operator
+
+    session.start()
+    try:
+        _pump_until(session, lambda: session.status and session.status[0].state == "streaming", 5.0)
+        cancelled = countdown(3.0)
+        assert cancelled.modal(bpy.context, _event("TIMER")) == {"RUNNING_MODAL"}
+        assert cancelled.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}
+        assert cancelled.modal(bpy.context, _event("ESC")) == {"CANCELLED"}
+        assert cancelled._timer is None and session.calibrating is None
+        operator = countdown(0.3)
+        results = [operator.modal(bpy.context, _event("TIMER")) for _ in range(3)]
+        assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}] and operator._timer is None
+        assert session.calibrating is not None  # the half second after the countdown is still to come
+        _pump_until(session, lambda: session.mapping.calibration is not None, 10.0)
+        assert rig.data.demoblend_calibration.origin == "the Calibrate countdown"
+        assert json.loads(rig.data.demoblend_calibration.data)["scale_factors"]
+        # Blender ending the countdown itself (a file load) removes its timer too
+        ended = countdown(3.0)
+        ended.cancel(bpy.context)
+        assert ended._timer is None
     finally:
         session.stop("done")
 
@@ -708,6 +834,11 @@ def test_the_capture_panels_draw_idle_and_while_streaming(rig, m, tmp_path):
 
     idle = draw_all()
     assert "'DemoBlend Humanoid' is not calibrated" in idle
+    assert not any(text.startswith("glove.") for text in idle)
+    m.capture.store_glove_calibration(rig, {"glove.R": {"open": [0.1] * 5, "fist": [0.9] * 5},
+                                            "glove.L": {"open": [0.1] * 5, "fist": []}})
+    idle = draw_all()
+    assert "glove.R: open hand and fist captured" in idle and "glove.L: half captured" in idle
     session, _source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
     session.start()
     try:
@@ -779,6 +910,143 @@ def test_a_session_from_the_devices_panel_keeps_its_raw_take_in_the_user_folder(
     settings.use_vmc = False
     with pytest.raises(m.capture.CaptureError, match="no device source is enabled"):
         m.capture.session_from_settings(bpy.context, rig)
+
+
+def _glove_line(values):
+    return ",".join(f"{v:g}" for v in values) + "\n"
+
+
+def test_the_glove_is_calibrated_live_through_a_pty_and_the_fingers_follow_it(rig, m, ext, pty, tmp_path):
+    import synthetic_take
+
+    mapping_module = ext("solver.mapping")
+    path = tmp_path / "trackers.dbtake"
+    synthetic_take.write(path, 1, glove=False)
+    take = m.capture.load_take(path)
+    calibration, tpose, _how = m.capture.calibrate_from_take(m.capture.mapping_for_take(rig, take), take)
+    performer_file = m.capture.write_performer_file(tmp_path / "Gil.json", calibration, tpose, performer="Gil")
+    trackers = m.replay.ReplaySource(take, speed=1.0, loop=True)
+    glove = m.serial_sources.CsvGloveSource(port=pty.path, channel="glove.R")
+    session = m.capture.LiveSession(rig, [trackers, glove], calibration=calibration, performer_path=performer_file,
+                                    controller=False, push_undo=False)
+    with pytest.raises(RuntimeError, match="Start the stream"):
+        bpy.ops.demoblend.glove_calibrate(pose="OPEN")
+    open_hand, fist = (100, 120, 110, 105, 90), (900, 880, 910, 870, 860)
+    half = tuple((a + b) / 2 for a, b in zip(open_hand, fist))
+    chains = session.mapping.live.fingers["R"]
+
+    def hold(values, readings=m.capture.GLOVE_CAPTURE_READINGS + 5):
+        """The performer holds a hand pose: the glove prints that many lines."""
+        before = glove.parser.stats.frames
+        pty.write_all(("\n" + _glove_line(values) * readings).encode())  # "\n": the first line read is skipped
+        _pump_until(session, lambda: glove.parser.stats.frames >= before + readings, 10.0)
+        written = session.poses_written
+        _pump_until(session, lambda: session.poses_written > written + 2 and not glove.pending_count(), 10.0)
+
+    def finger_pose():
+        rotations, _locations = session.bridge.read_pose(rig)
+        return rotations[chains.index]
+
+    session.start()
+    try:
+        assert glove.wait_state([m.source.SourceState.STREAMING, m.source.SourceState.STALE], 5.0)
+        with pytest.raises(RuntimeError, match=r"glove \(glove.R\) sends no readings"):
+            bpy.ops.demoblend.glove_calibrate(pose="OPEN")
+        hold(open_hand)
+        # raw readings: the fingers stay as they are, and the user is told why
+        assert any("raw readings" in text for _level, text in session.pop_messages())
+        assert np.allclose(finger_pose(), [1.0, 0.0, 0.0, 0.0])
+        assert bpy.ops.demoblend.glove_calibrate(pose="OPEN") == {"FINISHED"}
+        assert glove.calibration.open_values == pytest.approx(open_hand) and not glove.calibration.complete
+        hold(fist)
+        assert np.allclose(finger_pose(), [1.0, 0.0, 0.0, 0.0])  # half a calibration normalises nothing yet
+        assert bpy.ops.demoblend.glove_calibrate(pose="FIST") == {"FINISHED"}
+        assert glove.calibration.complete
+        # stored with the performer calibration: on the armature and in the performer file
+        stored = json.loads(rig.data.demoblend_calibration.glove)
+        assert stored == {"glove.R": {"open": list(map(float, open_hand)), "fist": list(map(float, fist))}}
+        assert json.loads(performer_file.read_text())["glove"] == stored
+        # now the glove sends normalised curls, and the live pose curls every finger by them
+        hold(half)
+        expected = mapping_module.finger_curl_rotations(chains, np.full(5, 0.5))
+        assert np.allclose(np.abs(np.sum(finger_pose() * expected, axis=-1)), 1.0, atol=1e-6)
+        assert np.min(np.abs(finger_pose()[:, 0])) < 0.99  # really bent, not at rest
+        hold(fist)
+        expected = mapping_module.finger_curl_rotations(chains, np.ones(5))
+        assert np.allclose(np.abs(np.sum(finger_pose() * expected, axis=-1)), 1.0, atol=1e-6)
+    finally:
+        session.stop("done")
+    # the next stream on this armature starts with the glove calibrated
+    again = m.serial_sources.CsvGloveSource(port=pty.path, channel="glove.R")
+    assert not again.calibration.complete
+    m.capture.LiveSession(rig, [again], calibration=calibration, push_undo=False)
+    assert again.calibration.complete and again.calibration.to_dict() == stored["glove.R"]
+    # and the performer file carries it onto another armature
+    other = mixamo_rig()
+    _detect(other)
+    assert "glove.R calibrated" in m.capture.load_calibration_file(other, performer_file)
+    assert json.loads(other.data.demoblend_calibration.glove) == stored
+
+
+def test_a_take_with_raw_glove_readings_re_solves_with_the_stored_glove_calibration(rig, m, tmp_path):
+    import synthetic_take
+
+    curls, counts = tmp_path / "curls.dbtake", tmp_path / "counts.dbtake"
+    synthetic_take.write(curls, 1)                         # a calibrated glove: curls 0..1
+    synthetic_take.write(counts, 1, glove_raw_scale=800.0)  # the same hand before calibration: raw counts
+    finger = 'pose.bones["index_02.R"].rotation_quaternion'
+
+    def finger_keys(path):
+        assert bpy.ops.demoblend.stream(take=str(path)) == {"FINISHED"}
+        (action,) = _actions(f"{path.stem}_")
+        keys = _channels(m, action)[finger]
+        bpy.data.actions.remove(action)
+        return keys
+
+    frames, reference = finger_keys(curls)
+    assert np.ptp(reference, axis=0).max() > 0.05  # the finger curls and opens
+    raw_frames, raw = finger_keys(counts)
+    assert np.array_equal(raw_frames, frames) and np.ptp(raw, axis=0).max() < 1e-9  # raw: left alone
+    m.capture.store_glove_calibration(rig, {"glove.R": {"open": [0.0] * 5, "fist": [800.0] * 5}})
+    again_frames, again = finger_keys(counts)
+    assert np.array_equal(again_frames, frames) and np.allclose(again, reference, atol=1e-6)
+
+
+def test_a_glove_on_a_hand_without_finger_bones_is_reported(rig, m, ext, tmp_path):
+    import synthetic_take
+
+    bone_map = ext("demoblend_addon.bone_map")
+    for finger in ("thumb", "index", "middle", "ring", "pinky"):
+        for k in (1, 2, 3):
+            bone_map.set_role(rig, f"{finger}_{k:02d}.R", "")
+    path = tmp_path / "short.dbtake"
+    synthetic_take.write(path, 1)  # a right glove at 60 Hz
+    session, _source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
+    session.start()
+    try:
+        _pump_until(session, lambda: session.poses_written > 5, 10.0)
+    finally:
+        session.stop("done")
+    warnings = [text for level, text in session.pop_messages() if level == "WARNING"]
+    assert any("no finger bones of the right hand: glove.R moves nothing" in text for text in warnings), warnings
+    assert not any("left hand" in text for text in warnings)
+
+
+def test_a_stream_without_a_glove_cannot_calibrate_one(rig, m, tmp_path):
+    import synthetic_take
+
+    path = tmp_path / "short.dbtake"
+    synthetic_take.write(path, 1)
+    session, _source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
+    session.start()
+    try:
+        with pytest.raises(RuntimeError, match="has no data glove to calibrate"):
+            bpy.ops.demoblend.glove_calibrate(pose="FIST")
+        with pytest.raises(m.capture.CaptureError, match="no data glove to calibrate in this stream"):
+            session.calibrate_glove("FIST")
+    finally:
+        session.stop("done")
+    assert not rig.data.demoblend_calibration.glove
 
 
 def test_calibrate_without_a_stream_or_take_says_what_to_do(rig):

@@ -91,10 +91,17 @@ def test_stale_and_untracked_samples_are_counted_not_buffered(mods):
     sink(_pose(mods, "src", "head", 1, (0, 0, 1)))
     sink(_pose(mods, "src", "head", 2, (0, 0, 9), flags=S.FLAG_STALE))
     sink(_pose(mods, "src", "head", 3, (0, 0, 9), flags=S.FLAG_UNTRACKED))
+    # raw glove counts are kept in the raw take only; curls from a calibrated glove are buffered
+    glove = recorder.sink_for("glove")
+    glove(S.Sample("glove", "glove.R", 4, None, None, S.Kind.SCALARS, (512.0,) * 5, S.FLAG_UNCALIBRATED))
+    glove(S.Sample("glove", "glove.R", 5, None, None, S.Kind.SCALARS, (0.25,) * 5, 0))
     segment = recorder.segment(0, 10)
     assert len(segment.streams[("src", "head")][1]) == 1
     tally = recorder.tallies["src"]
     assert (tally.samples, tally.stale, tally.untracked) == (3, 1, 1)
+    assert recorder.tallies["glove"].uncalibrated == 1
+    _kind, times, values = segment.streams[("glove", "glove.R")]
+    assert list(times) == [5] and np.allclose(values[0, :5], 0.25)
 
 
 def test_resample_lerps_positions_slerps_rotations_on_the_device_timeline(mods):

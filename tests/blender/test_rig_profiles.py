@@ -306,16 +306,23 @@ def test_editing_roles(sample_rig, bone_map, ext):
 def test_spine_add_and_remove_operators(sample_rig, bone_map):
     stored = _detect(sample_rig)
     stored.active_role_index = 3  # the last spine entry
-    assert bpy.ops.demoblend.bone_map_spine_add() == {"FINISHED"}
+    assert bpy.ops.demoblend.bone_map_spine_edit(action="ADD") == {"FINISHED"}
     assert [i.role for i in stored.roles][1:5] == ["spine"] * 4
     assert stored.active_role_index == 4 and stored.roles[4].bone == ""
     stored.roles[4].bone = "neck"
     assert bone_map.read(sample_rig)["spine"] == ["spine_01", "spine_02", "spine_03", "neck"]
-    assert bpy.ops.demoblend.bone_map_spine_remove() == {"FINISHED"}
+    assert bpy.ops.demoblend.bone_map_spine_edit(action="REMOVE") == {"FINISHED"}
     assert bone_map.read(sample_rig)["spine"] == ["spine_01", "spine_02", "spine_03"]
+    assert stored.active_role_index == 3  # the new last spine entry, not the neck after it
     stored.active_role_index = 0  # the root: not a spine entry
     with pytest.raises(RuntimeError, match="Select a spine entry"):
-        bpy.ops.demoblend.bone_map_spine_remove()
+        bpy.ops.demoblend.bone_map_spine_edit(action="REMOVE")
+    # down to one entry, which is emptied rather than removed: the role stays listed to assign
+    stored.active_role_index = 1
+    for _ in range(3):
+        assert bpy.ops.demoblend.bone_map_spine_edit(action="REMOVE") == {"FINISHED"}
+    assert [i.role for i in stored.roles].count("spine") == 1 and stored.roles[1].bone == ""
+    assert "spine" in bone_map.missing_roles(sample_rig)
 
 
 def test_clear_operator(sample_rig, bone_map):
@@ -401,6 +408,17 @@ class _Layout:
         module, name = idname.split(".")
         assert hasattr(getattr(bpy.ops, module), name), idname
         self.log.append(("operator", idname))
+        rna = getattr(getattr(bpy.ops, module), name).get_rna_type()
+        log = self.log
+
+        class Properties:
+            """The operator's properties as the panel sets them: each must exist."""
+
+            def __setattr__(self, key, value):
+                assert key in rna.properties, f"{idname} has no property {key!r}"
+                log.append(("operator property", f"{idname}.{key}={value}"))
+
+        return Properties()
 
     def prop(self, data, propname, **_kwargs):
         assert propname in data.bl_rna.properties, propname
@@ -433,6 +451,8 @@ def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map):
     log = _draw_rig_panel()
     assert ("label", "DemoBlend Sample Humanoid") in log
     assert ("prop", "rest_pose") in log and ("template_list", "roles") in log
+    assert {("operator property", f"demoblend.bone_map_spine_edit.action={action}")
+            for action in ("ADD", "REMOVE")} <= set(log)
     assert any(kind == "label" and "Missing 1 of 42" in text for kind, text in log)
     assert ("label", "hand.R") in log
     # one row of the list, as the UIList draws it

@@ -10,6 +10,7 @@ import pytest
 
 from sample_rigs import humanoid, performer
 from solver import SolverError, quat, skeleton_from_bone_table
+from solver.calibration import arms_to_tpose
 from solver.ik import ArmChain, solve_arm_batch
 from solver.mapping import (
     FINGERS, VEST_PARTS, MappedPose, TrackerMapper, VestCalibration, VestMapper, finger_curl_rotations,
@@ -470,3 +471,28 @@ def test_rigify_naming_and_rolls_through_an_explicit_bone_map(mapper, demo_motio
     _, pos_rig, _ = _mapped_positions(r_mapper, rigify, frames, motion.curls)
     # every joint lands where it lands on the sample rig: rolls and names change nothing
     assert np.max(np.linalg.norm(pos_rig - pos_ref, axis=-1)) < 1e-6
+
+
+def test_arms_to_tpose_lifts_an_a_posed_rig_to_its_t_pose():
+    a_rig, expected = _a_pose_rig()
+    lifted = arms_to_tpose(a_rig, MAP)
+    # the same channels as the T-pose built by hand (a unit quaternion's sign is free)
+    assert np.allclose(np.abs(np.sum(lifted * expected, axis=-1)), 1.0, atol=1e-9)
+    rest_positions, _ = a_rig.fk(a_rig.rest_pose())
+    positions, _ = a_rig.fk(lifted)
+    t_positions, _ = RIG.fk(RIG.rest_pose())
+    for side in "LR":
+        shoulder, wrist = a_rig.index(f"upper_arm.{side}"), a_rig.index(f"hand.{side}")
+        arm, rest_arm = positions[wrist] - positions[shoulder], rest_positions[wrist] - rest_positions[shoulder]
+        assert abs(arm[2]) < 1e-9 < 0.1 < abs(rest_arm[2])  # level now, lowered at rest
+        assert np.linalg.norm(arm) == pytest.approx(np.linalg.norm(rest_arm), abs=1e-12)
+        # the lifted rig's wrist is where the T-posed sample rig has it
+        assert np.allclose(positions[wrist], t_positions[RIG.index(f"hand.{side}")], atol=1e-9)
+    # only the upper arms turn; a rig already in a T-pose is left as it stands
+    changed = {a_rig.names[j] for j in np.flatnonzero(np.any(np.abs(lifted - a_rig.rest_pose()) > 1e-12, axis=-1))}
+    assert changed == {"upper_arm.L", "upper_arm.R"}
+    assert np.allclose(np.abs(arms_to_tpose(RIG, MAP)[:, 0]), 1.0, atol=1e-9)
+    # a side without arm roles stays at rest
+    one_armed = arms_to_tpose(a_rig, {k: v for k, v in MAP.items() if not k.endswith(".L")})
+    assert np.allclose(one_armed[a_rig.index("upper_arm.L")], quat.IDENTITY)
+    assert not np.allclose(one_armed[a_rig.index("upper_arm.R")], quat.IDENTITY)
