@@ -781,40 +781,9 @@ def test_disabling_the_extension_stops_the_stream(rig, m, tmp_path):
                                   for kmi in km.keymap_items}
 
 
-class _Layout:
-    """A stand-in for UILayout (background mode draws nothing): checks every property and
-    operator a panel names exists, and records the labels."""
-
-    def __init__(self, log):
-        self.log = log
-        self.enabled = self.alert = True
-        self.scale_y = 1.0
-
-    def _child(self, *_args, **_kwargs):
-        return _Layout(self.log)
-
-    row = column = box = split = _child
-
-    def label(self, text="", **_kwargs):
-        self.log.append(text)
-
-    def prop(self, data, name, **_kwargs):
-        assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
-
-    def operator(self, idname, **_kwargs):
-        module, name = idname.split(".")
-        op = getattr(getattr(bpy.ops, module), name)
-        rna = op.get_rna_type()
-
-        class Props:
-            def __setattr__(self, key, value):
-                assert key in rna.properties, f"{idname} has no property {key!r}"
-
-        return Props()
-
-
 def test_the_capture_panels_draw_idle_and_while_streaming(rig, m, tmp_path):
     import synthetic_take
+    import ui_layout
 
     panels = [bpy.types.DEMOBLEND_PT_capture_devices, bpy.types.DEMOBLEND_PT_capture_calibrate,
               bpy.types.DEMOBLEND_PT_capture_stream]
@@ -827,10 +796,7 @@ def test_the_capture_panels_draw_idle_and_while_streaming(rig, m, tmp_path):
     settings.replay_path = str(path)
 
     def draw_all():
-        log = []
-        for panel in panels:
-            panel.draw(types.SimpleNamespace(layout=_Layout(log)), bpy.context)
-        return log
+        return [text for panel in panels for text in ui_layout.labels(ui_layout.draw(panel))]
 
     idle = draw_all()
     assert "'DemoBlend Humanoid' is not calibrated" in idle

@@ -388,58 +388,10 @@ def test_rig_panel_is_a_sub_panel_of_the_main_panel(extension):
     assert hasattr(bpy.types, "DEMOBLEND_UL_bone_roles")
 
 
-class _Layout:
-    """A stand-in UILayout (background mode draws no regions) that checks every property it is given."""
-
-    def __init__(self, log):
-        self.log = log
-        self.alert = False
-        self.enabled = True
-
-    def _child(self, *_args, **_kwargs):
-        return _Layout(self.log)
-
-    row = column = box = split = _child
-
-    def label(self, text="", **_kwargs):
-        self.log.append(("label", text))
-
-    def operator(self, idname, **_kwargs):
-        module, name = idname.split(".")
-        assert hasattr(getattr(bpy.ops, module), name), idname
-        self.log.append(("operator", idname))
-        rna = getattr(getattr(bpy.ops, module), name).get_rna_type()
-        log = self.log
-
-        class Properties:
-            """The operator's properties as the panel sets them: each must exist."""
-
-            def __setattr__(self, key, value):
-                assert key in rna.properties, f"{idname} has no property {key!r}"
-                log.append(("operator property", f"{idname}.{key}={value}"))
-
-        return Properties()
-
-    def prop(self, data, propname, **_kwargs):
-        assert propname in data.bl_rna.properties, propname
-        self.log.append(("prop", propname))
-
-    def prop_search(self, data, propname, search_data, search_propname, **_kwargs):
-        assert propname in data.bl_rna.properties, propname
-        assert search_propname in search_data.bl_rna.properties, search_propname
-        self.log.append(("prop_search", getattr(data, propname)))
-
-    def template_list(self, list_type, _list_id, data, propname, active_data, active_propname, **_kwargs):
-        assert hasattr(bpy.types, list_type), list_type
-        assert propname in data.bl_rna.properties and active_propname in active_data.bl_rna.properties
-        self.log.append(("template_list", propname))
-
-
 def _draw_rig_panel():
-    log = []
-    panel = type("Panel", (), {"layout": _Layout(log)})()
-    bpy.types.DEMOBLEND_PT_rig.draw(panel, bpy.context)
-    return log
+    import ui_layout
+
+    return ui_layout.draw(bpy.types.DEMOBLEND_PT_rig)
 
 
 def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map):
@@ -459,7 +411,10 @@ def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map):
     row_log = []
     item = next(i for i in sample_rig.data.demoblend_bone_map.roles if i.role == "head")
     ul = type("UL", (), {})()
-    bpy.types.DEMOBLEND_UL_bone_roles.draw_item(ul, bpy.context, _Layout(row_log), None, item, 0, None, "")
+    import ui_layout
+
+    bpy.types.DEMOBLEND_UL_bone_roles.draw_item(ul, bpy.context, ui_layout.CheckingLayout(row_log), None, item, 0,
+                                                None, "")
     assert row_log == [("label", "head"), ("prop_search", "head")]
     bpy.context.scene.demoblend.armature = None
     bpy.context.view_layer.objects.active = None

@@ -64,3 +64,15 @@ def test_build_script_writes_the_same_rig(ext, sample_rig, tmp_path):
     rig = bpy.data.objects["DemoBlend Humanoid"]
     assert _rest_table(rig) == expected
     assert rig.data.demoblend_bone_map.profile == "sample"
+
+
+def test_main_panel_draws_the_character_and_its_takes(ext, sample_rig):
+    import ui_layout
+
+    log = ui_layout.draw(bpy.types.DEMOBLEND_PT_main)
+    assert ("prop", "armature") in log
+    assert "52 bones" in ui_layout.labels(log)
+    assert "No takes recorded yet" in ui_layout.labels(log)
+    bpy.context.scene.demoblend.armature = None
+    log = ui_layout.draw(bpy.types.DEMOBLEND_PT_main)
+    assert ("operator", "demoblend.sample_rig_add") in log
