@@ -584,14 +584,6 @@ def map_frame(calibration, samples):
     return MappedFrame(root_position, root_rotation, rotations, positions, rig_p)
 
 
-def _heading_tuple(q, up):
-    along = q[1] * up[0] + q[2] * up[1] + q[3] * up[2]
-    n = math.sqrt(q[0] * q[0] + along * along)
-    if n <= 1e-9:
-        return (1.0, 0.0, 0.0, 0.0)
-    return (q[0] / n, along * up[0] / n, along * up[1] / n, along * up[2] / n)
-
-
 def _map_frame_single(calibration, samples):
     """map_frame for one frame on float tuples (the live path): the same math."""
     t = calibration._arrays["tuples"]
@@ -607,7 +599,7 @@ def _map_frame_single(calibration, samples):
     spine_pos, spine_rot = aligned["spine"]
     spine_bone = norm(mul(spine_rot, offsets["spine"]))
     rest_root = t["rig_root_rotation"]
-    turn = _heading_tuple(mul(spine_bone, quat.conjugate_tuple(rest_root)), up)
+    turn = quat.twist_tuple(mul(spine_bone, quat.conjugate_tuple(rest_root)), up)
     root_rotation = mul(turn, rest_root) if calibration.heading_only else spine_bone
     o = rot(spine_rot, t["spine_point_offset"])
     body = (spine_pos[0] + o[0], spine_pos[1] + o[1], spine_pos[2] + o[2])

@@ -677,15 +677,6 @@ class TrackerMapper:
 # ---------------------------------------------------------------------------------------
 
 
-def _heading_tuple(q, up):
-    """The turn about `up` contained in the rotation q (its twist about up), on floats."""
-    along = q[1] * up[0] + q[2] * up[1] + q[3] * up[2]
-    n = math.sqrt(q[0] * q[0] + along * along)
-    if n <= 1e-9:
-        return (1.0, 0.0, 0.0, 0.0)
-    return (q[0] / n, along * up[0] / n, along * up[1] / n, along * up[2] / n)
-
-
 def _unit_quat(q, label):
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (4,) or not np.all(np.isfinite(q)):
@@ -1043,7 +1034,7 @@ class VestMapper:
         root_rest_r = rest_r[self.root]
         root_rot = segments["spine"]
         if self.heading_only:
-            root_rot = mul(_heading_tuple(mul(root_rot, conj(root_rest_r)), tuple(self.up.tolist())), root_rest_r)
+            root_rot = mul(quat.twist_tuple(mul(root_rot, conj(root_rest_r)), tuple(self.up.tolist())), root_rest_r)
         pose = self._base.copy()
         pose[self.root] = norm(mul(conj(root_rest_r), root_rot))
         pose = distribute_spine(self.spine, pose, np.array(segments["head"]))

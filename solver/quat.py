@@ -250,3 +250,16 @@ def power_tuple(q, t):
     half = math.atan2(s, q[0]) * t
     k = math.sin(half) / s
     return (math.cos(half), q[1] * k, q[2] * k, q[3] * k)
+
+
+def twist_tuple(q, axis):
+    """The twist of q about a unit `axis` (swing-twist split), on float tuples.
+
+    E.g. the heading of a tracker: its turn about the up axis. Identity when q has no
+    component about `axis` (a half turn perpendicular to it).
+    """
+    along = q[1] * axis[0] + q[2] * axis[1] + q[3] * axis[2]
+    n = math.sqrt(q[0] * q[0] + along * along)
+    if n <= 1e-9:
+        return (1.0, 0.0, 0.0, 0.0)
+    return (q[0] / n, along * axis[0] / n, along * axis[1] / n, along * axis[2] / n)
