@@ -590,13 +590,7 @@ class LiveSession:
         except Exception:
             # the source that failed may have opened its port or socket before failing:
             # close them all (closing is idempotent), the first error is the one reported
-            self._close_sources()
-            for source in self.sources:
-                source.remove_sink(self._sinks.get(source.name))
-                if self.writer is not None:
-                    source.remove_sink(self.writer)
-            if self.writer is not None:
-                self.writer.close()
+            self._release_sources()
             raise
         self.running = True
         if self.hide_meshes:
@@ -630,16 +624,20 @@ class LiveSession:
             self._finalize_ready(force=True)
             self._refresh_status(time.monotonic())
         finally:
-            self._close_sources()
-            for source in self.sources:
-                source.remove_sink(self._sinks.get(source.name))
-                if self.writer is not None:
-                    source.remove_sink(self.writer)
-            if self.writer is not None:
-                self.writer.close()
+            self._release_sources()
             self._restore_meshes()
             _unregister_session(self)
         log.info("stream on '%s' stopped: %s", self.object_name, reason)
+
+    def _release_sources(self):
+        """Close every source, detach the recorder's and the raw take's sinks, close the take."""
+        self._close_sources()
+        for source in self.sources:
+            source.remove_sink(self._sinks.get(source.name))
+            if self.writer is not None:
+                source.remove_sink(self.writer)
+        if self.writer is not None:
+            self.writer.close()
 
     def _close_sources(self):
         for source in self.sources:
