@@ -191,31 +191,8 @@ def test_vest_take_reconstructs_segment_orientations():
     assert report["segment_error_deg_max"] < 3.0
 
 
-def _a_pose_rig(angle=math.radians(35.0)):
-    """The sample rig with its arms modelled 35 degrees down, and its T-pose as channels."""
-    from solver import quat
-
-    names, parents, heads, tails, rolls = (list(x) for x in humanoid.bone_table())
-    for i, name in enumerate(names):
-        base, _, side = name.partition(".")
-        if side and base.startswith(("upper_arm", "forearm", "hand", "thumb", "index", "middle", "ring", "pinky")):
-            sign = 1.0 if side == "L" else -1.0
-            shoulder = np.array([sign * 0.17, 0.0, 1.42])
-            r = quat.from_axis_angle([0.0, sign, 0.0], angle)
-            heads[i] = tuple(shoulder + quat.rotate(r, np.array(heads[i]) - shoulder))
-            tails[i] = tuple(shoulder + quat.rotate(r, np.array(tails[i]) - shoulder))
-    rig = skeleton_from_bone_table(names, parents, heads, tails, rolls)
-    t_pose = rig.rest_pose()
-    _, rot = rig.fk(rig.rest_pose())
-    for side, sign in (("L", 1.0), ("R", -1.0)):
-        j = rig.index(f"upper_arm.{side}")
-        lift = quat.from_axis_angle([0.0, -sign, 0.0], angle)
-        t_pose[j] = quat.multiply(quat.multiply(quat.conjugate(rot[j]), lift), rot[j])
-    return rig, t_pose
-
-
-def test_an_a_pose_rig_reconstructs_as_well():
-    rig, t_pose = _a_pose_rig()
+def test_an_a_pose_rig_reconstructs_as_well(a_pose_rig):
+    rig, t_pose = a_pose_rig(math.radians(35.0))
     report = performer.reconstruction_report(TAKES / "reaching.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)
     assert report["hand_error_mm_max"] <= 5.0 and report["elbow_in_torso_frames"] == 0
     vest = performer.reconstruction_report(TAKES / "pointing_vest.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)

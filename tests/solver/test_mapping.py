@@ -378,37 +378,15 @@ def test_bad_bone_maps_raise_naming_the_roles():
         TrackerMapper(RIG, dict(MAP, root="spine_01", spine=["spine_02", "spine_03"]))
 
 
-def _a_pose_rig(angle=math.radians(40.0)):
-    """The sample rig with its arms modelled 40 degrees down, and its T-pose as channels."""
-    names, parents, heads, tails, rolls = (list(x) for x in humanoid.bone_table())
-    arm = ("upper_arm", "forearm", "hand", "thumb", "index", "middle", "ring", "pinky")
-    for i, name in enumerate(names):
-        base, _, side = name.partition(".")
-        if side and base.startswith(arm):
-            sign = 1.0 if side == "L" else -1.0
-            shoulder = np.array([sign * 0.17, 0.0, 1.42])
-            r = quat.from_axis_angle([0.0, sign, 0.0], angle)
-            heads[i] = tuple(shoulder + quat.rotate(r, np.array(heads[i]) - shoulder))
-            tails[i] = tuple(shoulder + quat.rotate(r, np.array(tails[i]) - shoulder))
-    rig = skeleton_from_bone_table(names, parents, heads, tails, rolls)
-    t_pose = rig.rest_pose()
-    _, rot = rig.fk(rig.rest_pose())
-    for side, sign in (("L", 1.0), ("R", -1.0)):
-        j = rig.index(f"upper_arm.{side}")
-        lift = quat.from_axis_angle([0.0, -sign, 0.0], angle)
-        t_pose[j] = quat.multiply(quat.multiply(quat.conjugate(rot[j]), lift), rot[j])
-    return rig, t_pose
-
-
 def _mapped_positions(mapper, rig, frames, curls):
     out = mapper.map_batch(frames, {"glove.R": curls})
     pos, rot = rig.fk(out.rotations, out.translations)
     return out, pos, rot
 
 
-def test_a_pose_rig_maps_like_the_t_pose_rig(mapper, demo_motion):
+def test_a_pose_rig_maps_like_the_t_pose_rig(mapper, demo_motion, a_pose_rig):
     _, motion = demo_motion
-    a_rig, t_pose = _a_pose_rig()
+    a_rig, t_pose = a_pose_rig(math.radians(40.0))
     a_mapper = TrackerMapper(a_rig, MAP, rig_tpose=t_pose, tracker_point_offsets=OFFSETS)
     a_mapper.calibrate(_tpose_burst())
     frames = performer.tracker_samples_clean(motion)
@@ -473,8 +451,8 @@ def test_rigify_naming_and_rolls_through_an_explicit_bone_map(mapper, demo_motio
     assert np.max(np.linalg.norm(pos_rig - pos_ref, axis=-1)) < 1e-6
 
 
-def test_arms_to_tpose_lifts_an_a_posed_rig_to_its_t_pose():
-    a_rig, expected = _a_pose_rig()
+def test_arms_to_tpose_lifts_an_a_posed_rig_to_its_t_pose(a_pose_rig):
+    a_rig, expected = a_pose_rig(math.radians(40.0))
     lifted = arms_to_tpose(a_rig, MAP)
     # the same channels as the T-pose built by hand (a unit quaternion's sign is free)
     assert np.allclose(np.abs(np.sum(lifted * expected, axis=-1)), 1.0, atol=1e-9)
