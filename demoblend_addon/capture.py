@@ -13,7 +13,7 @@ the calibration is stored with the T-pose one (on the armature and in the perfor
 Nothing here keys live: every device sample goes to the `Recorder` from the reader threads;
 while a take records, a pump now and then maps the frames whose samples are all in (one
 `map_batch` a second), so at stop only the last frames are mapped and one Action is
-written in bulk (`recorder.write_take_action`).
+written in bulk (`actions.write_pose_action`).
 
 Session state lives in Python objects (`active_session()`), never in the Scene. Sessions
 stop cleanly on file load (`load_pre`), on disable (`unregister`) and on quit (`exit_pre`,
@@ -42,6 +42,7 @@ from ..solver.errors import SolverError
 from ..solver.mapping import GLOVE_CHANNELS, TrackerMapper, VestCalibration, VestMapper, VEST_PARTS
 from ..solver.calibration import Calibration, TRACKED_PARTS, arms_to_tpose
 from . import bone_map as bone_maps
+from . import actions
 from . import recorder as rec
 from . import rig_profiles
 from .devices.glove import FingerCalibration
@@ -965,9 +966,9 @@ class LiveSession:
         if math.isfinite(recording.clearance_min):
             metadata["elbow_clearance_min_m"] = round(recording.clearance_min, 5)
         driven = self._driven_bones(rotations)
-        action = rec.write_take_action(obj, self.bridge, rotations, translations, numbers,
-                                       name=self._take_name(), root_bone=self.bone_map.get("root"),
-                                       driven_bones=driven, param_frame=param_frame, metadata=metadata)
+        action = actions.write_pose_action(obj, self.bridge, rotations, translations, numbers,
+                                           name=self._take_name(), root_bone=self.bone_map.get("root"),
+                                           driven_bones=driven, param_frame=param_frame, metadata=metadata)
         self.takes.append(action.name)
         self._message("INFO", f"recorded '{action.name}': {n} frames at {fps:g} fps"
                               + (f", param frame {param_frame}" if param_frame else "")

@@ -11,17 +11,13 @@ the main thread sees that press late.
 on the scene's frame grid (positions lerped, quaternions slerped; the samples' timestamps
 are the timebase, see `Timebase`), ready for the solver's `map_batch` (the live session
 maps a take in batches while it records, `capture.LiveSession._premap`); at stop
-`write_take_action` writes ONE Action in bulk: `rotation_quaternion` per driven bone
-(hemisphere-continuous, F-curves grouped per bone), the root's `location`, the
-parameterization frame as a pose marker, the take as the manual frame range, provenance
-as custom properties.
+`actions.write_pose_action` writes ONE Action in bulk.
 
-Only `write_take_action` touches bpy (and only on the main thread).
+No bpy here.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -35,10 +31,6 @@ from .devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 
 log = logging.getLogger(__package__)
 
-#: name of the pose marker that holds an example's parameterization frame
-PARAM_MARKER = "param"
-#: prefix of the custom properties DemoBlend writes on a recorded Action
-PROP_PREFIX = "demoblend_"
 
 _NS = 1_000_000_000
 #: rows per buffer chunk: large enough that allocation is rare, small enough to trim finely
@@ -573,103 +565,3 @@ def segment_statistics(segment, t0_ns, t1_ns, drops=None, types=None):
         entry["effective_hz"] = round(entry["effective_hz"], 2)
         entry["max_gap_ms"] = round(entry["max_gap_ms"], 3)
     return sorted(per_source.values(), key=lambda e: e["name"])
-
-
-# ---------------------------------------------------------------------------------------
-# The Action (bpy)
-# ---------------------------------------------------------------------------------------
-
-
-def _bone_path(name, prop):
-    return f'pose.bones["{_escape(name)}"].{prop}'
-
-
-def _escape(name):
-    return name.replace("\\", "\\\\").replace('"', '\\"')
-
-
-def write_take_action(obj, bridge, rotations, translations, frames, *, name, root_bone, driven_bones=None,
-                      param_frame=None, metadata=None, assign=True):
-    """Create one Action from mapped frames, in bulk; returns it.
-
-    rotations (N, J, 4) / translations (N, J, 3): local pose channels per frame in solver
-    order (`bridge.skeleton.names`); made hemisphere-continuous here. Keyed: the rotation
-    of every bone in `driven_bones` (default: every bone whose rotation moves or leaves
-    the rest pose) and the root's location; bones kept in an Euler/axis-angle mode are
-    keyed in their own mode (as the rig drives them). One F-curve group per bone.
-    """
-    import bpy
-    from . import anim
-
-    rotations = quat.make_continuous(quat.normalize(np.asarray(rotations, dtype=float)), axis=0)
-    translations = np.asarray(translations, dtype=float)
-    frames = np.asarray(frames, dtype=float)
-    names = bridge.skeleton.names
-    if driven_bones is None:
-        moved = np.any(np.abs(rotations - rotations[:1]) > 1e-7, axis=(0, 2))
-        off_rest = np.any(np.abs(rotations[0] - quat.IDENTITY) > 1e-7, axis=-1)
-        driven_bones = [n for n, m, o in zip(names, moved, off_rest) if m or o]
-    index = {n: i for i, n in enumerate(names)}
-    pose_bones = obj.pose.bones
-    channels, groups = {}, {}
-    for bone in driven_bones:
-        j = index[bone]
-        pose_bone = pose_bones.get(bone)
-        if pose_bone is None:
-            continue
-        mode = pose_bone.rotation_mode
-        if mode == "QUATERNION":
-            path = _bone_path(bone, "rotation_quaternion")
-            channels[path] = rotations[:, j]
-        elif mode == "AXIS_ANGLE":
-            axis, angle = quat.to_axis_angle(rotations[:, j])
-            path = _bone_path(bone, "rotation_axis_angle")
-            channels[path] = np.column_stack((angle, axis))
-        else:
-            path = _bone_path(bone, "rotation_euler")
-            channels[path] = _to_euler(rotations[:, j], mode)
-        groups[path] = bone
-    if root_bone is not None and root_bone in index:
-        path = _bone_path(root_bone, "location")
-        channels[path] = translations[:, index[root_bone]]
-        groups[path] = root_bone
-
-    action, slot = anim.new_action(name, slot_name=obj.name)
-    try:
-        bag = anim.ensure_channelbag(action, slot)
-        anim.write_channels(bag, channels, frames, group=groups)
-        action.use_fake_user = True
-        action.use_frame_range = True
-        action.frame_start = float(frames[0])
-        action.frame_end = float(max(frames[-1], frames[0] + 1))
-        if param_frame is not None:
-            marker = action.pose_markers.new(PARAM_MARKER)
-            marker.frame = int(param_frame)
-        for key, value in (metadata or {}).items():
-            action[PROP_PREFIX + key] = _idprop(value)
-    except Exception:
-        bpy.data.actions.remove(action)
-        raise
-    if assign:
-        anim.assign(obj, action, slot)
-    return action
-
-
-def _idprop(value):
-    """Custom properties hold numbers, strings and flat lists; anything nested goes as JSON."""
-    if isinstance(value, (bool, int, float, str)):
-        return value
-    if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) for v in value):
-        return list(value)
-    return json.dumps(value, sort_keys=True)
-
-
-def _to_euler(rotations, mode):
-    from mathutils import Euler, Quaternion
-
-    out = np.empty((len(rotations), 3))
-    previous = Euler((0.0, 0.0, 0.0), mode)
-    for i, q in enumerate(rotations):
-        previous = Quaternion(q).to_euler(mode, previous)  # compatible with the last: no flips
-        out[i] = previous
-    return out

@@ -3,7 +3,7 @@
 import bpy
 
 from ..demoblend_addon import version
-from ..demoblend_addon.recorder import PROP_PREFIX
+from ..demoblend_addon.actions import PROP_PREFIX
 
 # Every Action the recorder writes carries its raw take's path under this key.
 RECORDED_TAKE_KEY = PROP_PREFIX + "take_file"

@@ -15,6 +15,7 @@ NS = 1_000_000_000
 def mods(ext):
     class M:
         rec = ext("demoblend_addon.recorder")
+        actions = ext("demoblend_addon.actions")
         sample = ext("demoblend_addon.devices.sample")
         anim = ext("demoblend_addon.anim")
         rig = ext("demoblend_addon.rig")
@@ -141,9 +142,10 @@ def test_one_bulk_action_grouped_continuous_with_marker_range_and_metadata(mods,
     sample_rig.pose.bones["hand.R"].rotation_mode = "XYZ"  # a bone kept in Euler: keyed in its own mode
     metadata = {"sources": [{"name": "vest", "effective_hz": 120.0}], "effective_hz": 120.0, "drops": 2,
                 "take_file": "/tmp/x.dbtake", "take_range_s": [1.5, 3.0]}
-    action = rec.write_take_action(sample_rig, bridge, rotations, translations, np.arange(1, n + 1),
-                                   name="Take 001", root_bone="hips", driven_bones=["forearm.R", "hand.R", "hips"],
-                                   param_frame=20, metadata=metadata)
+    action = mods.actions.write_pose_action(sample_rig, bridge, rotations, translations, np.arange(1, n + 1),
+                                         name="Take 001", root_bone="hips",
+                                         driven_bones=["forearm.R", "hand.R", "hips"],
+                                         param_frame=20, metadata=metadata)
     anim = mods.anim
     got_action, slot = anim.assigned_slot(sample_rig)
     assert got_action == action and slot is not None
