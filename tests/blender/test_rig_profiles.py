@@ -14,7 +14,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "rig_profiles"))
 import rig_specs  # noqa: E402
 
-PN_BVH = pathlib.Path("/work/shared/data/pn-gestures/pointhere2.bvh")
+PN_BVH = ROOT / "tests" / "data" / "pn-gestures" / "pointhere2.bvh"
 
 
 def _raise(exc):

@@ -16,7 +16,7 @@ from demoblend_addon import rig_profiles as rp  # noqa: E402
 from sample_rigs import humanoid  # noqa: E402
 
 RIGIFY = json.loads((HERE / "data" / "rigify_human.json").read_text())
-PN_GESTURES = pathlib.Path("/work/shared/data/pn-gestures")
+PN_GESTURES = HERE.parent / "data" / "pn-gestures"
 
 
 def _names_parents(pairs):

@@ -6,7 +6,6 @@ a 2-DOF pointing solve on the real data.
 """
 
 import json
-import os
 import pathlib
 
 import numpy as np
@@ -17,9 +16,8 @@ from solver import quat
 from solver.align import aligned_timeline
 from solver.bvh import parse_bvh, read_bvh
 
-# The shared data sits beside the repository (../shared), on developer machines and in CI.
-DATA = pathlib.Path(os.environ.get(
-    "DEMOBLEND_PN_GESTURES", pathlib.Path(__file__).resolve().parents[3] / "shared" / "data" / "pn-gestures"))
+# Real human pointing gestures, shipped with the tests (LGPL-2.1 data, see its README).
+DATA = pathlib.Path(__file__).resolve().parents[1] / "data" / "pn-gestures"
 
 INDEX_TIP = "RightHandIndex3"
 
