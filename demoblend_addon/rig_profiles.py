@@ -3,7 +3,9 @@
 Pure Python, no bpy: profiles are data (role -> bone-name templates), `detect()` picks the
 profile that explains a list of bone names best and returns the bone map, and
 `classify_rest_pose()` tells a T-pose from an A-pose from rest positions. `bone_map.py`
-stores the result on the armature.
+stores the result on the armature. The role vocabulary (`ROLES`, `SIDES`, `FINGERS`, ...)
+is the solver's `solver/body.py`, imported as ``..solver.body`` (so, outside Blender, import
+this module as the extension lays it out: `tests/support/extension_layout.py`).
 
 Matching rules, shared by every profile:
 
@@ -26,17 +28,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Optional, Sequence
 
-SIDES = ("L", "R")
-FINGERS = ("thumb", "index", "middle", "ring", "pinky")
-PHALANGES = (1, 2, 3)
-CENTRE_ROLES = ("root", "spine", "neck", "head")
-ARM_ROLES = ("clavicle", "upper_arm", "forearm", "hand")
-BODY_ROLES = CENTRE_ROLES + tuple(f"{role}.{side}" for side in SIDES for role in ARM_ROLES)
-FINGER_ROLES = tuple(f"{finger}_{k:02d}.{side}" for side in SIDES for finger in FINGERS for k in PHALANGES)
-# Every role, in the order of `sample_rigs.humanoid.BONE_MAP` (and of the panel).
-ROLES = BODY_ROLES + FINGER_ROLES
-# Roles that hold an ordered list of bones instead of one bone.
-CHAIN_ROLES = frozenset({"spine"})
+# The role vocabulary (sides, fingers, roles) is the solver's, defined once.
+from ..solver.body import (  # noqa: F401  (ROLES, BODY_ROLES, FINGER_ROLES: read as rig_profiles.X)
+    ARM_ROLES, BODY_ROLES, CHAIN_ROLES, FINGER_ROLES, FINGERS, PHALANGES, ROLES, SIDES,
+)
 
 # Profile name used when no known naming matches: every role is assigned by hand.
 CUSTOM = "custom"

@@ -1,8 +1,8 @@
-"""Builds the sample humanoid armature (sample_rigs/humanoid.py) in a Blender scene."""
+"""Builds the sample humanoid armature (the bone table of `humanoid.py`) in a Blender scene."""
 
 import bpy
 
-from ..sample_rigs import humanoid
+from . import humanoid
 
 SAMPLE_RIG_NAME = "DemoBlend Humanoid"
 

@@ -1,1 +1,2 @@
-"""Sample data of DemoBlend: the humanoid sample rig, demonstration takes and the headless demo."""
+"""Sample data of DemoBlend: the synthetic performer and its demonstration takes, the headless
+set-up and demo. (The sample rig's bone table is in the core: `demoblend_addon/humanoid.py`.)"""

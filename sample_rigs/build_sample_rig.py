@@ -2,7 +2,7 @@
 
     python sample_rigs/build_sample_rig.py [--output out/sample_rig.blend]
 
-The same bone table (sample_rigs/humanoid.py) and the same builder as *Add → Armature →
+The same bone table (demoblend_addon/humanoid.py) and the same builder as *Add → Armature →
 DemoBlend Sample Humanoid*, run headless through the extension's operator.
 """
 

@@ -39,10 +39,8 @@ byte-identical files.
 
     python sample_rigs/performer.py [--out sample_rigs/takes] [--seed 0]
 
-`reconstruction_report(take_path, skeleton, bone_map)` maps a take onto a rig exactly as the
-live session would (calibrate on the take's T-pose, map every tracker frame) and compares
-the rig's wrists with where eq. 1 says they should be: the performer's noise-free wrists
-scaled with a noise-free calibration.
+Reading a take back and measuring a mapping against this ground truth is the tests' job:
+`tests/support/take_analysis.py` (``reconstruction_report(take_path, skeleton, bone_map)``).
 """
 
 import argparse
@@ -58,28 +56,18 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-try:  # inside the installed extension (bl_ext.<repo>.demoblend.sample_rigs)
-    from ..demoblend_addon.devices import glove as _glove, mdv1 as _mdv1, takefile as _takefile, \
-        wiimote as _wiimote
-    from ..demoblend_addon.devices.sample import Kind, Sample
-    from ..solver import quat
-    from ..solver.calibration import map_frame
-    from ..solver.ik import ArmChain, solve_arm_batch
-    from ..solver.mapping import TrackerMapper, VestMapper
-    from ..solver.skeleton import skeleton_from_bone_table
-    from . import humanoid
-except ImportError:  # the repository root on sys.path: tests, benchmarks, this CLI
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    from demoblend_addon.devices import glove as _glove, mdv1 as _mdv1, takefile as _takefile, \
-        wiimote as _wiimote
-    from demoblend_addon.devices.sample import Kind, Sample
-    from solver import quat
-    from solver.calibration import map_frame
-    from solver.ik import ArmChain, solve_arm_batch
-    from solver.mapping import TrackerMapper, VestMapper
-    from solver.skeleton import skeleton_from_bone_table
-    from sample_rigs import humanoid
+# A tool of the repository (this CLI, the tests, the benchmarks), not of the installed
+# extension: it imports the bpy-free packages from the repository root.
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+from demoblend_addon import humanoid  # noqa: E402
+from demoblend_addon.devices import (  # noqa: E402
+    glove as _glove, mdv1 as _mdv1, takefile as _takefile, wiimote as _wiimote,
+)
+from demoblend_addon.devices.sample import Kind, Sample  # noqa: E402
+from solver import quat  # noqa: E402
+from solver.ik import ArmChain, solve_arm_batch  # noqa: E402
+from solver.skeleton import skeleton_from_bone_table  # noqa: E402
 
 GENERATOR = "demoblend.sample_rigs.performer"
 GENERATOR_VERSION = 1
@@ -267,7 +255,7 @@ class Demonstration:
     """One demonstration, times in seconds from the take's start, body-frame geometry."""
 
     index: int
-    kind: str
+    gesture: str                  # pointing, pouring or reaching
     target: np.ndarray            # body frame (performer's feet at the origin, facing -Y)
     wrist: np.ndarray             # the right wrist at the stroke, body frame
     finger_direction: np.ndarray
@@ -294,7 +282,7 @@ class Plan:
     """A whole take's plan: the T-pose and the demonstrations, seeded."""
 
     name: str
-    kind: str
+    gesture: str
     seed: int
     duration: float
     t_tpose_end: float
@@ -314,7 +302,7 @@ POUR_CURLS = (0.5, 0.58, 0.64, 0.7, 0.74)
 REACH_OPEN_CURLS = (0.12, 0.08, 0.08, 0.1, 0.12)
 GRASP_CURLS = (0.55, 0.6, 0.64, 0.66, 0.7)
 
-_KIND_OF_TAKE = {"pointing": "pointing", "pouring": "pouring", "reaching": "reaching", "pointing_vest": "pointing"}
+GESTURE_OF_TAKE = {"pointing": "pointing", "pouring": "pouring", "reaching": "reaching", "pointing_vest": "pointing"}
 
 
 def _rest_positions():
@@ -358,14 +346,14 @@ def _aim_angles(target, origin):
 
 def _plan(name, seed):
     """The seeded plan of take `name`."""
-    kind = _KIND_OF_TAKE[name]
+    gesture = GESTURE_OF_TAKE[name]
     rng = np.random.default_rng([seed, TAKE_NAMES.index(name), GENERATOR_VERSION])
     count = VEST_DEMOS if name == "pointing_vest" else DEMOS_PER_TAKE
     reach = _arm_reach("R")
     rest = _rest_positions()
     sk = skeleton()
     head_pos = rest[sk.index("head")]
-    plan = Plan(name, kind, seed, 0.0, t_tpose_end=1.5, t_ready=2.0, t_calibrate=1.3)
+    plan = Plan(name, gesture, seed, 0.0, t_tpose_end=1.5, t_ready=2.0, t_calibrate=1.3)
     # targets spread over a jittered grid (4 across x 3 up), visited in a shuffled order
     cells = [(i, j) for i in range(4) for j in range(3)]
     order = rng.permutation(len(cells))
@@ -374,14 +362,14 @@ def _plan(name, seed):
         ci, cj = cells[order[k % len(cells)]]
         u = (ci + rng.uniform(0.15, 0.85)) / 4.0
         v = (cj + rng.uniform(0.15, 0.85)) / 3.0
-        if kind == "pointing":
+        if gesture == "pointing":
             azimuth = math.radians(-70.0 + 110.0 * u)           # negative: to the performer's right
             elevation = math.radians(-25.0 + 55.0 * v)
             distance = rng.uniform(1.6, 3.2)
             direction = np.array([math.sin(azimuth) * math.cos(elevation), -math.cos(azimuth) * math.cos(elevation),
                                   math.sin(elevation)])
             target = _shoulder_at(0.0, 0.0) + distance * direction
-        elif kind == "pouring":
+        elif gesture == "pouring":
             target = np.array([-0.42 + 0.45 * u, -0.28 - 0.22 * v, rng.uniform(0.92, 1.15)])
         else:
             azimuth = math.radians(-60.0 + 85.0 * u)
@@ -392,13 +380,13 @@ def _plan(name, seed):
             target = _shoulder_at(0.0, 0.0) + (extent + 0.08) * direction
         yaw, pitch = _aim_angles(target, head_pos)
         horizontal = math.hypot(target[0], target[1])
-        lean = {"pointing": 0.04, "pouring": 0.12, "reaching": 0.08}[kind] + 0.06 * max(0.0, -math.sin(pitch))
-        if kind != "pointing":
+        lean = {"pointing": 0.04, "pouring": 0.12, "reaching": 0.08}[gesture] + 0.06 * max(0.0, -math.sin(pitch))
+        if gesture != "pointing":
             lean += 0.1 * max(0.0, horizontal - 0.35)
         turn = 0.3 * yaw
         shoulder = _shoulder_at(lean, turn)
         medial = quat.rotate(_yaw(turn), np.array([1.0, 0.0, 0.0]))
-        if kind == "pointing":
+        if gesture == "pointing":
             # pointing with the arm nearly straight, as people do (eq. 1 may scale a straight
             # arm just past the rig's reach: the paper's "closest possible solution")
             wrist = shoulder + rng.uniform(0.84, 0.9) * reach * (target - shoulder) / np.linalg.norm(target - shoulder)
@@ -406,7 +394,7 @@ def _plan(name, seed):
             palm = np.array([0.0, 0.0, -1.0]) + 0.6 * medial
             roll = 0.0
             curls = POINTING_CURLS
-        elif kind == "pouring":
+        elif gesture == "pouring":
             heading = np.array([target[0] - shoulder[0], target[1] - shoulder[1], 0.0])
             heading /= np.linalg.norm(heading)
             finger = heading + np.array([0.0, 0.0, -0.35])
@@ -430,13 +418,13 @@ def _plan(name, seed):
             target = target + (moved - wrist)
             wrist = moved
         if not 0.2 < float(np.linalg.norm(wrist - shoulder)) < 0.97 * reach:
-            raise AssertionError(f"{kind} {k}: the planned wrist is out of the performer's reach")
+            raise AssertionError(f"{gesture} {k}: the planned wrist is out of the performer's reach")
         # short pauses keep the shipped takes small; every timing varies
         pause = rng.uniform(0.1, 0.2)
         t_record_start = t + pause
         t_motion_start = t_record_start + rng.uniform(0.06, 0.12)
         t_arrive = t_motion_start + rng.uniform(0.6, 0.9)
-        if kind == "pouring":
+        if gesture == "pouring":
             t_stroke = t_arrive + rng.uniform(0.28, 0.35)
             t_leave = t_stroke + 0.08 + rng.uniform(0.22, 0.3)
         else:
@@ -446,7 +434,7 @@ def _plan(name, seed):
         t_record_stop = t_motion_end + rng.uniform(0.06, 0.12)
         t_button = t_stroke + float(np.clip(rng.normal(0.0, 0.012), -0.025, 0.025))
         plan.demonstrations.append(Demonstration(
-            k, kind, target, wrist, finger / np.linalg.norm(finger), palm, lean, turn, 0.75 * yaw, 0.6 * pitch,
+            k, gesture, target, wrist, finger / np.linalg.norm(finger), palm, lean, turn, 0.75 * yaw, 0.6 * pitch,
             math.radians(rng.uniform(0.0, 20.0)), roll, t_record_start, t_motion_start, t_arrive, t_stroke,
             t_leave, t_motion_end, t_record_stop, t_button, curls))
         t = t_record_stop + 0.08
@@ -803,12 +791,14 @@ def _first_at_or_after(times_ns, t_s):
 
 def _metadata(plan, buttons, stance_yaw, stance_position):
     """The header's metadata: performer, set-up sheet, calibration window, ground truth."""
+    # the gesture is stored under "kind": the key of the shipped takes' headers (they are
+    # byte-for-byte reproducible, so their keys do not change)
     r = lambda v, d=5: [round(float(c), d) for c in v]
     to_capture = lambda p: _to_capture(np.asarray(p, float), None, stance_yaw, stance_position)[0]
     demos = []
     for d, (start, stroke, stop) in zip(plan.demonstrations, buttons["demos"]):
         demos.append({
-            "index": d.index, "kind": d.kind, "target": r(to_capture(d.target)),
+            "index": d.index, "kind": d.gesture, "target": r(to_capture(d.target)),
             "stroke_wrist": r(to_capture(d.wrist)),
             "t_record_start_ns": start, "t_stroke_button_ns": stroke, "t_record_stop_ns": stop,
             "t_motion_start_ns": T0_NS + int(round(d.t_motion_start * 1e9)),
@@ -817,7 +807,7 @@ def _metadata(plan, buttons, stance_yaw, stance_position):
         })
     return {
         "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "seed": plan.seed, "take": plan.name,
-        "kind": plan.kind,
+        "kind": plan.gesture,
         "performer": {"height_m": HEIGHT, "segment_scales": SEGMENT_SCALES, "handedness": "right",
                       "stance": {"position": r(stance_position), "yaw_deg": round(math.degrees(stance_yaw), 3)}},
         "tracker_point_offsets": {k: r(v, 6) for k, v in tracker_point_offsets().items()},
@@ -925,7 +915,7 @@ def perform_curls(plan, t):
         s_out = _ramp(ti, dm.t_motion_start, dm.t_arrive)
         s_back = _ramp(ti, dm.t_leave, dm.t_motion_end)
         s = np.where(ti < dm.t_leave, s_out, 1.0 - s_back)
-        if dm.kind == "reaching":
+        if dm.gesture == "reaching":
             opened = np.array(REACH_OPEN_CURLS)
             grasp = _ramp(ti, dm.t_arrive - 0.05, dm.t_arrive + 0.2) * (1.0 - s_back)
             shape = np.array(RELAXED_CURLS) + s[:, None] * (opened - np.array(RELAXED_CURLS))
@@ -944,224 +934,6 @@ def write_takes(out_dir=ROOT / "sample_rigs" / "takes", seed=0):
 
 def file_digest(path):
     return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
-
-
-# ---------------------------------------------------------------------------------------
-# Reading takes back
-# ---------------------------------------------------------------------------------------
-
-
-def tracker_arrays(take, source=None, parts=("spine", "head", "hand.L", "hand.R")):
-    """POSE samples grouped into frames by host time: (t_host_ns (F,), {part: (positions
-    (F, 3), rotations (F, 4))}) with NaN rows where a part has no sample in a frame.
-    `source` picks one source by name (default: every POSE source)."""
-    stamps = {}
-    for s in take.samples:
-        if s.kind != Kind.POSE or s.channel not in parts or (source is not None and s.source != source):
-            continue
-        stamps.setdefault(s.t_host_ns, {})[s.channel] = s.data
-    times = np.array(sorted(stamps), dtype=np.int64)
-    out = {}
-    for part in parts:
-        rows = np.full((len(times), 7), np.nan)
-        for i, stamp in enumerate(times.tolist()):
-            data = stamps[stamp].get(part)
-            if data is not None:
-                rows[i] = data
-        if np.any(np.isfinite(rows[:, 0])):
-            out[part] = (rows[:, :3], rows[:, 3:])
-    return times, out
-
-
-def channel_arrays(take, channel, kind, source=None):
-    """(t_host_ns (N,), data (N, k)) of one channel's samples."""
-    rows = [(s.t_host_ns, s.data) for s in take.samples
-            if s.channel == channel and s.kind == kind and (source is None or s.source == source)]
-    if not rows:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
-    return np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows], dtype=float)
-
-
-def held_at(times, values_times, values):
-    """The newest of `values` at or before each of `times` (NaN before the first)."""
-    k = np.searchsorted(values_times, times, side="right") - 1
-    out = np.full((len(times), values.shape[1]), np.nan)
-    ok = k >= 0
-    out[ok] = values[k[ok]]
-    return out
-
-
-def _plan_of(take):
-    meta = take.header.get("metadata", {})
-    if meta.get("generator") != GENERATOR:
-        raise ValueError(f"{take.path} was not written by the synthetic performer")
-    if meta.get("generator_version") != GENERATOR_VERSION:
-        raise ValueError(f"{take.path} was written by performer version {meta.get('generator_version')}, "
-                         f"this is version {GENERATOR_VERSION}: regenerate the takes")
-    plan = _plan(meta["take"], int(meta["seed"]))
-    recorded = [d.get("t_stroke_ns") for d in meta.get("demonstrations", [])]
-    if recorded != [T0_NS + int(round(d.t_stroke * 1e9)) for d in plan.demonstrations]:
-        # the ground truth is regenerated from the seed: it must be the same performance
-        raise ValueError(f"{take.path} does not match this performer's plan for seed {meta['seed']}: "
-                         f"it was written by another revision; regenerate the takes")
-    return plan, meta
-
-
-def _window_average(times, arrays, window):
-    inside = (times >= window[0]) & (times <= window[1])
-    out = {}
-    for part, (p, q) in arrays.items():
-        ok = inside & np.all(np.isfinite(p), axis=1)
-        out[part] = (p[ok], q[ok])
-    return out
-
-
-def calibration_window(take):
-    """(start, end) t_host_ns of the take's T-pose burst: the header's ground truth when
-    there is one, else the second before the first WiiMote Home press."""
-    window = take.header.get("metadata", {}).get("calibration", {}).get("tpose_window_ns")
-    if window:
-        return int(window[0]), int(window[1])
-    home = _wiimote.BUTTON_BITS["home"]
-    for s in take.samples:
-        if s.channel == "buttons" and s.kind == Kind.BUTTONS and int(s.data[1]) & home:
-            return s.t_host_ns - 1_000_000_000, s.t_host_ns
-    raise ValueError(f"{take.path}: no Home press marks a T-pose to calibrate on")
-
-
-def tpose_burst(take, source="vrpn:Vicon"):
-    """The tracker samples of the take's T-pose burst, {part: (positions (N, 3), rotations
-    (N, 4))}: what `TrackerMapper.calibrate` averages."""
-    times, arrays = tracker_arrays(take, source=source)
-    return _window_average(times, arrays, calibration_window(take))
-
-
-def tracker_frames(take, source="vrpn:Vicon", glove="glove.R"):
-    """A take's tracker frames ready for `TrackerMapper.map_batch`: (t_host_ns (F,),
-    {part: (F, 7) POSE rows, NaN where missing}, {glove: (F, 5) the newest glove sample at
-    each frame, NaN before the first})."""
-    times, arrays = tracker_arrays(take, source=source)
-    trackers = {part: np.concatenate((p, q), axis=1) for part, (p, q) in arrays.items()}
-    glove_t, glove_v = channel_arrays(take, glove, Kind.SCALARS)
-    fingers = {glove: held_at(times, glove_t, glove_v)} if len(glove_t) else {}
-    return times, trackers, fingers
-
-
-def reconstruction_report(take_path, skeleton_, bone_map, *, tracker_point_offsets_=None, **mapper_options):
-    """Map a tracker take onto a rig as the live session would and measure it.
-
-    Calibrates on the take's T-pose (the second before the Home press), maps every tracker
-    frame (`TrackerMapper.map_batch`, held samples and the glove included) and compares the
-    rig's wrists with the eq. 1 image of the performer's noise-free wrists (a calibration
-    from the noise-free T-pose applied to noise-free trackers): where the rig's hand should
-    be. Returns a dict: frames, hand_frames (frames x 2 hands), unreachable_frames (hand
-    frames whose true image is out of the rig's reach from its mapped shoulder; excluded),
-    hand_error_mm_median / _p95 / _max (over reachable hand frames), elbow_in_torso_frames
-    (frames where either arm's upper arm or forearm is inside the torso capsule),
-    min_clearance_mm, scale_factors, stroke_error_mm_max (right wrist at the B presses that
-    are reachable) and strokes_unreachable. ``mapper_options`` go to `TrackerMapper`
-    (e.g. ``rig_tpose`` for an A-pose rig); the hand trackers' point offsets default to the
-    take's set-up sheet. A vest take reports segment orientation errors instead.
-    """
-    take = _takefile.read_take(take_path)
-    plan, meta = _plan_of(take)
-    if plan.name == "pointing_vest":
-        return _vest_report(take, plan, meta, skeleton_, bone_map, mapper_options.get("rig_tpose"))
-    offsets = tracker_point_offsets_ if tracker_point_offsets_ is not None else meta.get("tracker_point_offsets", {})
-    window = calibration_window(take)
-    mapper = TrackerMapper(skeleton_, bone_map, tracker_point_offsets=offsets, **mapper_options)
-    mapper.calibrate(tpose_burst(take))
-    times, trackers, fingers = tracker_frames(take)
-    after = times >= window[1]
-    mapped = mapper.map_batch({part: rows[after] for part, rows in trackers.items()},
-                              {k: v[after] for k, v in fingers.items()})
-    # the truth: the same camera frames (from their device times), noise-free, through a
-    # noise-free calibration
-    device = {s.t_host_ns: s.t_device for s in take.samples if s.kind == Kind.POSE and s.source == "vrpn:Vicon"}
-    frame = np.rint((np.array([device[t] for t in times[after].tolist()]) - OPTICAL_DEVICE_T0) * TRACKER_HZ)
-    motion = perform(plan, (frame.astype(np.int64) * 1_000_000_000 // TRACKER_HZ) / 1e9)
-    clean = tracker_samples_clean(motion)
-    tpose_t = np.arange(window[0] - T0_NS, window[1] - T0_NS, 1_000_000_000 // TRACKER_HZ) / 1e9
-    tpose_motion = perform(plan, tpose_t)
-    tpose_clean = {k: (p, q) for k, (p, q) in tracker_samples_clean(tpose_motion).items()}
-    ideal = TrackerMapper(skeleton_, bone_map, tracker_point_offsets=offsets, **mapper_options)
-    ideal_cal = ideal.calibrate(tpose_clean)
-    truth = map_frame(ideal_cal, clean)
-    pos, _ = skeleton_.fk(mapped.rotations, mapped.translations)
-    errors, reachable_all, unreachable = [], [], 0
-    for side in ("L", "R"):
-        chain = mapper.arms[side]
-        expected = truth.positions[f"hand.{side}"]
-        shoulder = pos[:, chain.upper_arm]
-        distance = np.linalg.norm(expected - shoulder, axis=-1)
-        reach = chain.upper_length + chain.lower_length
-        reachable = (distance <= reach - 0.002) & (distance >= abs(chain.upper_length - chain.lower_length) + 0.002)
-        wrist = pos[:, chain.hand]
-        err = np.linalg.norm(wrist - expected, axis=-1)
-        errors.append(err[reachable])
-        reachable_all.append(reachable)
-        unreachable += int(np.count_nonzero(~reachable))
-    errors = np.concatenate(errors) * 1000.0
-    clearance = np.minimum(mapped.clearance["L"], mapped.clearance["R"])
-    # at the stroke (the B press): the parameterization frames
-    stroke_errors, stroke_unreachable = [], 0
-    for d in meta["demonstrations"]:
-        k = min(int(np.searchsorted(times[after], d["t_stroke_button_ns"])), len(clearance) - 1)
-        if reachable_all[1][k]:
-            stroke_errors.append(float(np.linalg.norm(pos[k, mapper.arms["R"].hand] - truth.positions["hand.R"][k])))
-        else:
-            stroke_unreachable += 1
-    cal = mapper.calibration
-    return {
-        "take": pathlib.Path(take_path).name, "frames": int(len(clearance)), "hand_frames": int(2 * len(clearance)),
-        "unreachable_frames": unreachable,
-        "hand_error_mm_median": float(np.median(errors)), "hand_error_mm_p95": float(np.percentile(errors, 95)),
-        "hand_error_mm_max": float(np.max(errors)),
-        "stroke_error_mm_max": 1000.0 * max(stroke_errors, default=float("nan")),
-        "strokes_unreachable": stroke_unreachable,
-        "elbow_in_torso_frames": int(np.count_nonzero(clearance < 0.0)),
-        "min_clearance_mm": 1000.0 * float(np.nanmin(clearance)),
-        "scale_factors": {k: round(v, 5) for k, v in cal.scale_factors.items()},
-        "demonstrations": len(meta["demonstrations"]),
-    }
-
-
-def _vest_report(take, plan, meta, skeleton_, bone_map, rig_tpose=None):
-    """Segment orientation error of the vest take mapped onto the rig, in degrees."""
-    channels = sorted({s.channel for s in take.samples if s.source == "vest" and s.kind == Kind.ORIENTATION})
-    stamps = {}
-    for s in take.samples:
-        if s.source == "vest" and s.kind == Kind.ORIENTATION:
-            stamps.setdefault(s.t_host_ns, {})[s.channel] = (s.data, s.t_device)
-    times = np.array(sorted(stamps), dtype=np.int64)
-    orient = {c: np.array([stamps[t][c][0] for t in times.tolist()]) for c in channels}
-    t_dev = np.array([stamps[t][channels[0]][1] for t in times.tolist()])
-    hat_t, hat = channel_arrays(take, "head", Kind.POSE, source="vrpn:Hat")
-    hat_pos = held_at(times, hat_t, hat[:, :3])
-    window = meta["calibration"]["tpose_window_ns"]
-    mapper = VestMapper(skeleton_, bone_map, position_part="head", rig_tpose=rig_tpose)
-    inside = (times >= window[0]) & (times <= window[1]) & np.all(np.isfinite(hat_pos), axis=1)
-    mapper.calibrate({c: v[inside] for c, v in orient.items()}, hat_pos[inside])
-    after = times >= window[1]
-    mapped = mapper.map_batch({c: v[after] for c, v in orient.items()}, hat_pos[after])
-    frame = np.rint((t_dev[after] - VEST_DEVICE_T0_US / 1e6) * VEST_HZ).astype(np.int64)
-    motion = perform(plan, (frame * 1_000_000_000 // VEST_HZ) / 1e9)
-    _, rig_world = skeleton_.fk(mapped.rotations, mapped.translations)
-    # each rig segment should turn from its own T-pose as the performer's turned from theirs
-    _, rig_tpose_world = skeleton_.fk(skeleton_.rest_pose() if rig_tpose is None else rig_tpose)
-    _, perf_rest_world = skeleton().fk(skeleton().rest_pose())
-    errors = {}
-    for part in channels:
-        bone = skeleton_.index(bone_map["root"] if part == "spine" else bone_map[part])
-        perf_bone = skeleton().index("hips" if part == "spine" else part)
-        truth = quat.multiply(quat.multiply(motion.world[:, perf_bone], quat.conjugate(perf_rest_world[perf_bone])),
-                              rig_tpose_world[bone])
-        errors[part] = np.degrees(quat.angle_between(rig_world[:, bone], truth))
-    arm = np.concatenate([errors[p] for p in channels if p not in ("spine",)])
-    return {"take": pathlib.Path(take.path).name, "frames": int(after.sum()),
-            "segment_error_deg_median": float(np.median(arm)), "segment_error_deg_max": float(np.max(arm)),
-            "per_segment_deg_max": {p: float(np.max(e)) for p, e in errors.items()},
-            "demonstrations": len(meta["demonstrations"])}
 
 
 def main(argv=None):

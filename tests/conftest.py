@@ -18,7 +18,7 @@ def _a_pose_rig(angle):
     the local rotations that lift them back to a T-pose, built by hand."""
     import numpy as np
 
-    from sample_rigs import humanoid
+    from demoblend_addon import humanoid
     from solver import quat, skeleton_from_bone_table
 
     names, parents, heads, tails, rolls = (list(x) for x in humanoid.bone_table())

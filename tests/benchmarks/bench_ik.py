@@ -22,12 +22,12 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from sample_rigs import humanoid  # noqa: E402
+from demoblend_addon import humanoid  # noqa: E402
 from solver import quat, skeleton_from_bone_table  # noqa: E402
-from solver.calibration import (  # noqa: E402
-    SpineChain, calibrate, distribute_spine, local_channels, map_frame, tracked_bones,
-)
-from solver.ik import ArmChain, solve_arm, solve_arm_batch  # noqa: E402
+from solver.calibration import calibrate, local_channels, map_frame, tracked_bones  # noqa: E402
+from solver.ik import ArmChain, solve_arm_batch  # noqa: E402
+from solver.ik_scalar import solve_arm  # noqa: E402
+from solver.spine import SpineChain, distribute_spine  # noqa: E402
 
 OUT = ROOT / "out" / "bench"
 FRAMES = 2000

@@ -4,7 +4,7 @@ path, and the reconstruction of the shipped synthetic-performer takes on the sam
 Run `python tests/benchmarks/bench_mapping.py`. The per-frame cases replay the shipped
 pointing take frame by frame (four trackers + the glove, calibrated on its T-pose) through
 `TrackerMapper.map`, as the live session's pump does; `map_batch` maps the whole take at
-once. The reconstruction rows are `sample_rigs.performer.reconstruction_report` per take:
+once. The reconstruction rows are `tests.support.take_analysis.reconstruction_report` per take:
 hand error against the performer's ground truth scaled per eq. 1, and frames with an elbow
 inside the torso proxy. Prints a table and writes out/bench/mapping.json. Timings are
 reported, never asserted (DESIGN.md §5: mapping + pose write ≤ 0.5 ms per frame, of which
@@ -25,9 +25,12 @@ import numpy as np  # noqa: E402
 
 from demoblend_addon.devices.sample import Kind  # noqa: E402
 from demoblend_addon.devices.takefile import read_take  # noqa: E402
-from sample_rigs import humanoid, performer  # noqa: E402
+from demoblend_addon import humanoid  # noqa: E402
+from sample_rigs import performer  # noqa: E402
 from solver import skeleton_from_bone_table  # noqa: E402
-from solver.mapping import TrackerMapper, VestMapper  # noqa: E402
+from solver.mapping import TrackerMapper  # noqa: E402
+from solver.vest import VestMapper  # noqa: E402
+from tests.support import take_analysis  # noqa: E402
 
 OUT = ROOT / "out" / "bench"
 TAKES = ROOT / "sample_rigs" / "takes"
@@ -43,9 +46,9 @@ def _stats_ms(samples_ns):
 def _calibrated_tracker_mapper(skeleton, take):
     meta = take.header["metadata"]
     mapper = TrackerMapper(skeleton, humanoid.BONE_MAP, tracker_point_offsets=meta["tracker_point_offsets"])
-    mapper.calibrate(performer.tpose_burst(take))
-    times, trackers, fingers = performer.tracker_frames(take)
-    after = times >= performer.calibration_window(take)[1]
+    mapper.calibrate(take_analysis.tpose_burst(take))
+    times, trackers, fingers = take_analysis.tracker_frames(take)
+    after = times >= take_analysis.calibration_window(take)[1]
     arrays = {part: (rows[after, :3], rows[after, 3:]) for part, rows in trackers.items()}
     return mapper, arrays, fingers["glove.R"][after]
 
@@ -82,9 +85,9 @@ def bench_vest(skeleton, take):
             stamps.setdefault(s.t_host_ns, {})[s.channel] = s.data
     times = np.array(sorted(stamps), dtype=np.int64)
     orientations = {c: np.array([stamps[t][c] for t in times.tolist()]) for c in channels}
-    hat_t, hat = performer.channel_arrays(take, "head", Kind.POSE, source="vrpn:Hat")
-    hat_pos = performer.held_at(times, hat_t, hat[:, :3])
-    window = performer.calibration_window(take)
+    hat_t, hat = take_analysis.channel_arrays(take, "head", Kind.POSE, source="vrpn:Hat")
+    hat_pos = take_analysis.held_at(times, hat_t, hat[:, :3])
+    window = take_analysis.calibration_window(take)
     inside = (times >= window[0]) & (times <= window[1]) & np.all(np.isfinite(hat_pos), axis=1)
     mapper = VestMapper(skeleton, humanoid.BONE_MAP, position_part="head")
     mapper.calibrate({c: v[inside] for c, v in orientations.items()}, hat_pos[inside])
@@ -109,7 +112,7 @@ def main():
     reports = {}
     for name in performer.TAKE_NAMES:
         t0 = time.perf_counter()
-        reports[name] = performer.reconstruction_report(TAKES / f"{name}.dbtake", skeleton, humanoid.BONE_MAP)
+        reports[name] = take_analysis.reconstruction_report(TAKES / f"{name}.dbtake", skeleton, humanoid.BONE_MAP)
         reports[name]["report_s"] = time.perf_counter() - t0
     results["reconstruction"] = reports
     tracker_reports = [reports[n] for n in ("pointing", "pouring", "reaching")]

@@ -95,9 +95,9 @@ def test_euler_bones_are_written_in_their_own_mode(ext, sample_rig):
 
 
 def test_sample_rig_skeleton_equals_pure_table(ext, sample_rig):
-    """The bpy-free skeleton of sample_rigs/humanoid.py is the rig Blender builds."""
+    """The bpy-free skeleton of demoblend_addon/humanoid.py is the rig Blender builds."""
     solver = ext("solver")
-    humanoid = ext("sample_rigs.humanoid")
+    humanoid = ext("demoblend_addon.humanoid")
     pure = solver.skeleton_from_bone_table(*humanoid.bone_table())
     bridge = ext("demoblend_addon.rig").RigBridge(sample_rig)
     assert sorted(pure.names) == sorted(bridge.skeleton.names)

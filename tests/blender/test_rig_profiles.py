@@ -33,7 +33,7 @@ def rp(ext):
 
 @pytest.fixture
 def humanoid(ext):
-    return ext("sample_rigs.humanoid")
+    return ext("demoblend_addon.humanoid")
 
 
 def _make_active(obj):

@@ -22,7 +22,7 @@ def test_rig_dimensions_and_orientation(ext, sample_rig):
     assert bones["hand.L"].head_local.x > 0.6 and bones["hand.R"].head_local.x < -0.6
     assert bones["toe.L"].tail_local.y < bones["foot.L"].head_local.y
     assert len(bones) == 52
-    humanoid = ext("sample_rigs.humanoid")
+    humanoid = ext("demoblend_addon.humanoid")
     for role, bone in humanoid.BONE_MAP.items():
         for name in ([bone] if isinstance(bone, str) else bone):
             assert name in bones, f"role {role}: bone {name} missing"

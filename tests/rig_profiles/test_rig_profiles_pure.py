@@ -12,8 +12,12 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import rig_specs  # noqa: E402
 
-from demoblend_addon import rig_profiles as rp  # noqa: E402
-from sample_rigs import humanoid  # noqa: E402
+from demoblend_addon import humanoid  # noqa: E402
+from solver import body  # noqa: E402
+from tests.support.extension_layout import import_core  # noqa: E402
+
+# rig_profiles reads the role vocabulary from the solver (..solver.body), as installed
+rp = import_core("demoblend_addon.rig_profiles")
 
 RIGIFY = json.loads((HERE / "data" / "rigify_human.json").read_text())
 PN_GESTURES = HERE.parent / "data" / "pn-gestures"
@@ -36,9 +40,15 @@ def test_roles_are_the_sample_rigs_bone_map_roles():
     assert rp.CHAIN_ROLES == {"spine"}
 
 
+def test_the_roles_are_the_solvers_vocabulary():
+    # one definition: the profiles, the solver and the bone map speak the same roles
+    assert (rp.ROLES, rp.SIDES, rp.FINGERS, rp.ARM_ROLES) == (body.ROLES, body.SIDES, body.FINGERS, body.ARM_ROLES)
+
+
 def test_module_never_imports_bpy():
     root = HERE.parents[1]
-    code = "import sys; import demoblend_addon.rig_profiles; assert 'bpy' not in sys.modules"
+    code = ("import sys; sys.path.insert(0, '.'); from tests.support.extension_layout import import_core; "
+            "import_core('demoblend_addon.rig_profiles'); assert 'bpy' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], cwd=root, check=True)
 
 

@@ -10,9 +10,11 @@ import pytest
 
 from demoblend_addon.devices.sample import Kind
 from demoblend_addon.devices.takefile import read_take
+from demoblend_addon import humanoid
 from demoblend_addon.devices.wiimote import BUTTON_BITS
-from sample_rigs import humanoid, performer
+from sample_rigs import performer
 from solver import skeleton_from_bone_table
+from tests.support import take_analysis
 
 TAKES = pathlib.Path(performer.__file__).resolve().parent / "takes"
 RIG = skeleton_from_bone_table(*humanoid.bone_table())
@@ -107,7 +109,7 @@ def test_demonstrations_are_bracketed_by_record_presses_with_the_stroke_between(
             < d["t_record_stop_ns"]
         # the stroke button comes when a person would press it: within a few reports
         assert abs(d["t_stroke_button_ns"] - d["t_stroke_ns"]) < 45_000_000
-        assert d["kind"] == performer._KIND_OF_TAKE[name]
+        assert d["kind"] == performer.GESTURE_OF_TAKE[name]   # the gesture, under the header key "kind"
         assert 1.3 <= (d["t_record_stop_ns"] - d["t_record_start_ns"]) / 1e9 <= 3.0
     # each press is released again (edges on both sides)
     released = [s for s in take.samples if s.channel == "buttons" and int(s.data[2])]
@@ -171,7 +173,7 @@ def test_another_seed_another_performance(tmp_path):
 
 @pytest.mark.parametrize("name", TRACKER_TAKES)
 def test_reconstruction_meets_the_bars(name):
-    report = performer.reconstruction_report(TAKES / f"{name}.dbtake", RIG, humanoid.BONE_MAP)
+    report = take_analysis.reconstruction_report(TAKES / f"{name}.dbtake", RIG, humanoid.BONE_MAP)
     assert report["frames"] > 2000
     assert report["hand_error_mm_max"] <= 5.0
     assert report["hand_error_mm_median"] <= 1.5
@@ -185,7 +187,7 @@ def test_reconstruction_meets_the_bars(name):
 
 
 def test_vest_take_reconstructs_segment_orientations():
-    report = performer.reconstruction_report(TAKES / "pointing_vest.dbtake", RIG, humanoid.BONE_MAP)
+    report = take_analysis.reconstruction_report(TAKES / "pointing_vest.dbtake", RIG, humanoid.BONE_MAP)
     assert report["frames"] > 600
     assert report["segment_error_deg_median"] < 1.0
     assert report["segment_error_deg_max"] < 3.0
@@ -193,7 +195,7 @@ def test_vest_take_reconstructs_segment_orientations():
 
 def test_an_a_pose_rig_reconstructs_as_well(a_pose_rig):
     rig, t_pose = a_pose_rig(math.radians(35.0))
-    report = performer.reconstruction_report(TAKES / "reaching.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)
+    report = take_analysis.reconstruction_report(TAKES / "reaching.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)
     assert report["hand_error_mm_max"] <= 5.0 and report["elbow_in_torso_frames"] == 0
-    vest = performer.reconstruction_report(TAKES / "pointing_vest.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)
+    vest = take_analysis.reconstruction_report(TAKES / "pointing_vest.dbtake", rig, humanoid.BONE_MAP, rig_tpose=t_pose)
     assert vest["segment_error_deg_max"] < 3.0

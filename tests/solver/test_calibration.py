@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from sample_rigs import humanoid
+from demoblend_addon import humanoid
 from solver import SolverError, quat, skeleton_from_bone_table
 from solver.calibration import (
-    Calibration, SpineChain, apply_mounting_offset, average_pose, calibrate, distribute_spine,
-    heading, local_channels, map_frame, mounting_offset, scale_factor, shoulder_point,
-    tracked_bones,
+    Calibration, apply_mounting_offset, average_pose, calibrate, heading, local_channels, map_frame,
+    mounting_offset, scale_factor, shoulder_point, tracked_bones,
 )
+from solver.spine import SpineChain, distribute_spine
 
 RIG = skeleton_from_bone_table(*humanoid.bone_table())
 BONES = tracked_bones(humanoid.BONE_MAP)
@@ -257,7 +257,8 @@ def test_rig_t_pose_other_than_rest():
 def test_a_live_frame_end_to_end(calibration):
     # tracker samples -> root, spine, both arms on the rig: the head and hands land on the
     # mapped targets (the documented order of a live frame)
-    from solver.ik import ArmChain, solve_arm
+    from solver.ik import ArmChain
+    from solver.ik_scalar import solve_arm
 
     rng = np.random.default_rng(23)
     spine = SpineChain.from_bone_map(RIG, humanoid.BONE_MAP)

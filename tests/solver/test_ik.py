@@ -6,12 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from sample_rigs import humanoid
+from demoblend_addon import humanoid
 from solver import SolverError, quat, skeleton_from_bone_table
-from solver.ik import ArmChain, TorsoCapsule, segment_distance, solve_arm, solve_arm_batch
-from solver.ik import _segment_distance_scalar
-
-SIDES = ("L", "R")
+from solver.body import SIDES
+from solver.ik import ArmChain, TorsoCapsule, segment_distance, solve_arm_batch
+from solver.ik_scalar import _segment_distance_scalar, solve_arm
 PARENT_BONES = ("hips", "spine_01", "spine_02", "spine_03", "neck", "clavicle.L", "clavicle.R")
 
 

@@ -8,13 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from sample_rigs import humanoid, performer
+from demoblend_addon import humanoid
+from sample_rigs import performer
 from solver import SolverError, quat, skeleton_from_bone_table
+from solver.body import FINGERS, VEST_PARTS
 from solver.calibration import arms_to_tpose
+from solver.fingers import finger_curl_rotations
 from solver.ik import ArmChain, solve_arm_batch
-from solver.mapping import (
-    FINGERS, VEST_PARTS, MappedPose, TrackerMapper, VestCalibration, VestMapper, finger_curl_rotations,
-)
+from solver.mapped_pose import MappedPose
+from solver.mapping import TrackerMapper
+from solver.vest import VestCalibration, VestMapper
 
 RIG = skeleton_from_bone_table(*humanoid.bone_table())
 PERFORMER = performer.skeleton()
@@ -61,6 +64,13 @@ def _trackers_of(pose):
         tp = pos[j] + quat.rotate(rot[j], performer._offset_local(PERFORMER, part))
         samples[part] = performer._to_capture(tp, quat.multiply(rot[j], performer._mounting(part)))
     return samples
+
+
+def test_the_device_layers_copy_of_the_finger_names_is_the_vocabularys():
+    # devices/ imports nothing outside its package, so the glove keeps its own copy
+    from demoblend_addon.devices import glove
+
+    assert glove.FINGERS == FINGERS
 
 
 def test_calibration_puts_the_rig_hands_on_the_scaled_tracked_hands(mapper):

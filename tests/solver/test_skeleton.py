@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from sample_rigs import humanoid
+from demoblend_addon import humanoid
 from solver import SolverError, Skeleton, bone_rest_matrix, compose_matrices, quat, skeleton_from_bone_table
 
 HUMANOID = skeleton_from_bone_table(*humanoid.bone_table())

@@ -1,8 +1,12 @@
 """The sample humanoid: an edit-bone table (name, parent, head, tail, roll) and nothing else.
 
-Pure data, no bpy: the Blender builder (`build_sample_rig.py`) turns it into an armature,
-and the solver's tests and benchmarks turn it into a `solver.Skeleton` with
-`solver.skeleton_from_bone_table(*bone_table())`, so both sides share one definition.
+Pure data, no bpy and no imports of the extension: the Blender builder
+(`demoblend_addon/sample_rig.py`, behind *Add → Armature → DemoBlend Humanoid*) turns it
+into an armature, and the solver's tests, the benchmarks and the synthetic performer
+(`sample_rigs/performer.py`) turn it into a `solver.Skeleton` with
+`solver.skeleton_from_bone_table(*bone_table())`, so every side shares one definition. It
+lives in the core (not in `sample_rigs/`) because the core builds the rig: the sample
+folder imports the core, never the other way round.
 
 The character is 1.75 m tall, stands on the origin with Z up, faces -Y (Blender's front
 view looks at its face) and is in a T-pose: its left arm (".L") points along +X.
