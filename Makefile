@@ -20,14 +20,14 @@ PY_LTS := $(VENV_LTS)/bin/python
 
 .PHONY: demo sample-rig test test-lts test-all build bench venvs clean
 
-$(VENV)/.installed: tests/requirements/blender-5.3.txt
+$(VENV)/.installed: tests/requirements/blender-5.3.txt tests/requirements/test-extra.txt
 	rm -rf $(VENV)
 	$(PYTHON313) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r $<
 	touch $@
 
-$(VENV_LTS)/.installed: tests/requirements/blender-4.5.txt
+$(VENV_LTS)/.installed: tests/requirements/blender-4.5.txt tests/requirements/test-extra.txt
 	rm -rf $(VENV_LTS)
 	$(PYTHON311) -m venv $(VENV_LTS)
 	$(PY_LTS) -m pip install --quiet --upgrade pip

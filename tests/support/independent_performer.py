@@ -559,30 +559,31 @@ class Performance:
 # ---------------------------------------------------------------------------------------
 
 
-def finger_flexion(positions, rotations, ends, bvh, names, side, finger):
-    """Total flexion (rad, (N,)) of a finger's three joints from the rest pose: the proximal
-    phalanx's turn in the hand's frame plus the bend between consecutive phalanges."""
+def finger_segments(positions, rotations, ends, bvh, names, side, finger):
+    """A source finger's proximal phalanx in the hand's frame (N, 3) and its three phalanx
+    vectors [(N, 3)] x 3 (the third to the end site, the fingertip)."""
     j1, j2, j3 = (bvh.index(n) for n in names.finger_joints(side, finger))
     hand = bvh.index(names.wrist[side])
-    segments = [positions[:, j2] - positions[:, j1], positions[:, j3] - positions[:, j2], ends[:, j3] - positions[:, j3]]
+    segments = [positions[:, j2] - positions[:, j1], positions[:, j3] - positions[:, j2],
+                ends[:, j3] - positions[:, j3]]
     proximal_in_hand = np.einsum("nji,nj->ni", rotations[:, hand], segments[0])
     return proximal_in_hand, segments
 
 
+def source_curl(performance, fk_result, side, finger, rest=None):
+    """The source finger's curl (N,) 0..1 (its flexion over a fist's) from an FK result
+    (positions, rotations, end sites); `rest`: `performance.rest_fk()`, computed if None."""
+    rest_p, rest_r, rest_e = rest if rest is not None else performance.rest_fk()
+    now = finger_segments(*fk_result, performance.bvh, performance.names, side, finger)
+    at_rest = finger_segments(rest_p, rest_r, rest_e, performance.bvh, performance.names, side, finger)
+    return np.clip(flexion_from_segments(*now, *at_rest) / math.radians(FIST_FLEXION_DEG[finger]), 0.0, 1.0)
+
+
 def source_curls(performance, t):
     """Ideal glove readings {side: (N, 5)} 0..1 (thumb..pinky) of the source at times t."""
-    rest_p, rest_r, rest_e = performance.rest_fk()
-    p, r, e = performance.fk(t)
-    out = {}
-    for side in SIDES:
-        rows = []
-        for finger in FINGERS:
-            prox, segs = finger_flexion(p, r, e, performance.bvh, performance.names, side, finger)
-            prox0, segs0 = finger_flexion(rest_p, rest_r, rest_e, performance.bvh, performance.names, side, finger)
-            flex = flexion_from_segments(prox, segs, prox0, segs0)
-            rows.append(flex / math.radians(FIST_FLEXION_DEG[finger]))
-        out[side] = np.clip(np.stack(rows, axis=-1), 0.0, 1.0)
-    return out
+    result, rest = performance.fk(t), performance.rest_fk()
+    return {side: np.stack([source_curl(performance, result, side, f, rest) for f in FINGERS], axis=-1)
+            for side in SIDES}
 
 
 def flexion_from_segments(proximal_in_hand, segments, proximal_in_hand_rest, segments_rest):
@@ -831,7 +832,8 @@ def _glove_samples(performance, rng):
             host = T0_NS + int(round(times[i] * 1e9)) + int(latency[i]) + hand * 150_000
             samples += parser.feed(mdv1_glove_frame(hand, i, t_dev_us, adc[i].tolist()), host)
     if parser.stats.malformed:
-        raise AssertionError(f"the MDV1 parser refused {parser.stats.malformed} glove frames: {parser.stats.last_error}")
+        raise AssertionError(f"the MDV1 parser refused {parser.stats.malformed} glove frames: "
+                             f"{parser.stats.last_error}")
     return samples
 
 
@@ -1032,7 +1034,8 @@ def compare(take, rig, frames, *, elbow_min_bend_deg=20.0, reach_margin_m=0.002,
         upper = np.linalg.norm(frames.heads[f"forearm.{s}"][0] - frames.heads[f"upper_arm.{s}"][0])
         lower = np.linalg.norm(wrist[0] - frames.heads[f"forearm.{s}"][0])
         distance = np.linalg.norm(targets[s] - frames.heads[f"upper_arm.{s}"], axis=-1)
-        reachable.append((distance <= upper + lower - reach_margin_m) & (distance >= abs(upper - lower) + reach_margin_m))
+        reachable.append((distance <= upper + lower - reach_margin_m)
+                         & (distance >= abs(upper - lower) + reach_margin_m))
         src = [pos[:, perf.joint(f"{j}.{s}")] @ yaw.T for j in ("shoulder", "elbow", "wrist")]
         dst = [frames.heads[f"{r}.{s}"] for r in ("upper_arm", "forearm", "hand")]
         n_src = np.cross(src[1] - src[0], src[2] - src[1])
@@ -1048,7 +1051,7 @@ def compare(take, rig, frames, *, elbow_min_bend_deg=20.0, reach_margin_m=0.002,
     trunk = np.degrees(angle_between(trunk_src, trunk_rig))
     up = np.array([0.0, 0.0, 1.0])
     lean = np.abs(np.degrees(angle_between(trunk_src, up)) - np.degrees(angle_between(trunk_rig, up)))
-    p0, r0, _e0 = perf.fk([0.5 * sum(perf.tpose_window)])
+    _p0, r0, _e0 = perf.fk([0.5 * sum(perf.tpose_window)])
     head = perf.joint("head")
     src_turn = yaw @ (rot[:, head] @ r0[0, head].T) @ yaw.T
     rig_turn = frames.rotations["head"] @ rig.head_rest.T
@@ -1095,24 +1098,18 @@ def compare_segments(take, rig_rest, frames):
 
 def _finger_errors(take, rig, frames, truth):
     perf = take.performance
-    rest_p, rest_r, rest_e = perf.rest_fk()
+    result, rest = (truth["positions"], truth["rotations"], truth["ends"]), perf.rest_fk()
     errors = []
     for s in SIDES:
         for finger in FINGERS:
-            key = (s, finger)
-            if key not in rig.finger_rest or f"{finger}_01.{s}" not in frames.rotations:
+            if (s, finger) not in rig.finger_rest or f"{finger}_01.{s}" not in frames.rotations:
                 continue
-            prox, segs = finger_flexion(truth["positions"], truth["rotations"], truth["ends"], perf.bvh, perf.names, s,
-                                        finger)
-            prox0, segs0 = finger_flexion(rest_p, rest_r, rest_e, perf.bvh, perf.names, s, finger)
-            fist = math.radians(FIST_FLEXION_DEG[finger])
-            source = np.clip(flexion_from_segments(prox, segs, prox0, segs0) / fist, 0.0, 1.0)
-            hand = frames.rotations[f"hand.{s}"]
-            dirs = [frames.rotations[f"{finger}_{k:02d}.{s}"][:, :, 1] for k in (1, 2, 3)]
-            rig_prox = np.einsum("nji,nj->ni", hand, dirs[0])
-            rest_prox, rest_dirs = rig.finger_rest[key]
+            source = source_curl(perf, result, s, finger, rest)
+            dirs = [frames.rotations[f"{finger}_{k:02d}.{s}"][:, :, 1] for k in (1, 2, 3)]   # bone Y axes
+            rig_prox = np.einsum("nji,nj->ni", frames.rotations[f"hand.{s}"], dirs[0])
+            rest_prox, rest_dirs = rig.finger_rest[(s, finger)]
             rig_flex = flexion_from_segments(rig_prox, dirs, rest_prox[None], [d[None] for d in rest_dirs])
-            errors.append(np.abs(rig_flex / fist - source))
+            errors.append(np.abs(rig_flex / math.radians(FIST_FLEXION_DEG[finger]) - source))
     return np.concatenate(errors) if errors else np.zeros(0)
 
 
@@ -1209,7 +1206,8 @@ def rig_frames(obj, actions, take):
     roles = _bone_map(obj)
     if "neck" not in roles:
         roles["neck"] = roles["head"]
-    finger_roles = [f"{f}_{k:02d}.{s}" for s in SIDES for f in FINGERS for k in (1, 2, 3) if f"{f}_{k:02d}.{s}" in roles]
+    finger_roles = [role for role in (f"{f}_{k:02d}.{s}" for s in SIDES for f in FINGERS for k in (1, 2, 3))
+                    if role in roles]
     wanted = list(_MEASURED_ROLES) + finger_roles
     scene = bpy.context.scene
     if obj.animation_data is None:
