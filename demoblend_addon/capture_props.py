@@ -5,7 +5,7 @@ addresses, body-part mappings, take folder, options): it is project configuratio
 with the .blend. ``Armature.demoblend_calibration`` holds the T-pose calibration the rig
 was last calibrated with and the data gloves' open-hand / fist readings (JSON), so a
 reloaded file streams and re-solves takes without calibrating again. What a running stream knows (sources, status, the recording) is never
-stored here: it lives in `capture.LiveSession`.
+stored here: it lives in `capture.session.LiveSession`.
 """
 
 import bpy

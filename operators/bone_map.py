@@ -4,26 +4,13 @@ import bpy
 
 from ..demoblend_addon import bone_map, rig_profiles
 from ..demoblend_addon.errors import report_exception
+from .poll import character
 
 
 # Static items (not a callback): Blender keeps the strings alive and the default can be named.
 _PROFILE_ITEMS = [("AUTO", "Automatic", "Use the profile whose naming matches the bones best")] + [
     (p.name, p.label, f"Map the bones as a {p.label} rig") for p in rig_profiles.PROFILES.values()
 ]
-
-
-def _poll_target(cls, context, need_map=False):
-    obj = bone_map.target_armature(context)
-    if obj is None:
-        cls.poll_message_set("Set a DemoBlend character, or make an armature active")
-        return None
-    if obj.mode == "EDIT":
-        cls.poll_message_set(f"Leave Edit Mode of '{obj.name}' first")
-        return None
-    if need_map and not bone_map.has_bone_map(obj):
-        cls.poll_message_set(f"'{obj.name}' has no bone map yet: detect it first")
-        return None
-    return obj
 
 
 class DEMOBLEND_OT_bone_map_detect(bpy.types.Operator):
@@ -42,7 +29,7 @@ class DEMOBLEND_OT_bone_map_detect(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _poll_target(cls, context) is not None
+        return character(cls, context) is not None
 
     def execute(self, context):
         obj = bone_map.target_armature(context)
@@ -75,7 +62,7 @@ class DEMOBLEND_OT_bone_map_clear(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _poll_target(cls, context, need_map=True) is not None
+        return character(cls, context, need_map=True) is not None
 
     def execute(self, context):
         obj = bone_map.target_armature(context)
@@ -105,7 +92,7 @@ class DEMOBLEND_OT_bone_map_spine_edit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _poll_target(cls, context, need_map=True) is not None
+        return character(cls, context, need_map=True) is not None
 
     def execute(self, context):
         obj = bone_map.target_armature(context)

@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..demoblend_addon import bone_map, capture
+from ..demoblend_addon import bone_map, capture, commands
 
 _STATE_ICONS = {"streaming": "CHECKMARK", "stale": "TIME", "connecting": "SORTTIME", "error": "ERROR",
                 "disconnected": "UNLINKED"}
@@ -56,7 +56,9 @@ class DEMOBLEND_PT_capture_devices(_CapturePanel, bpy.types.Panel):
         box = body.box()
         box.prop(settings, "use_wiimote")
         if settings.use_wiimote:
-            box.label(text="A: record  B: stroke  Home: calibrate", icon="INFO")
+            flow = box.grid_flow(columns=3, even_columns=True, align=True)
+            for item in commands.button_legend_items(commands.WIIMOTE):  # the command table's rows
+                flow.label(text=item)
         if settings.use_vmc and settings.vmc_address not in ("127.0.0.1", "localhost", "::1"):
             body.label(text=f"VMC listens on {settings.vmc_address}: open to the network", icon="ERROR")
 
@@ -100,16 +102,12 @@ class DEMOBLEND_PT_capture_calibrate(_CapturePanel, bpy.types.Panel):
 
 def _draw_glove(layout, obj, session):
     """The glove's open-hand / fist captures: which gloves have both, and the two buttons."""
-    try:
-        gloves = capture.stored_glove_calibration(obj)
-    except capture.CaptureError:
-        gloves = {}
+    gloves = capture.glove_summary(obj)  # parsed once per stored calibration, not per redraw
     inputs = session.glove_inputs() if session is not None else []
     if not gloves and not inputs:
         return
     box = layout.box()
-    for channel, values in sorted(gloves.items()):
-        complete = bool(values.get("open")) and bool(values.get("fist"))
+    for channel, complete in gloves:
         box.label(text=f"{channel}: " + ("open hand and fist captured" if complete else "half captured"),
                   icon="CHECKMARK" if complete else "ERROR")
     if inputs:
@@ -141,7 +139,7 @@ class DEMOBLEND_PT_capture_stream(_CapturePanel, bpy.types.Panel):
                          icon="REC" if not recording else "SNAP_FACE").mode = "TOGGLE"
             layout.operator("demoblend.stream_stop", text="Stop Stream (Esc)", icon="CANCEL")
             col = layout.column(align=True)
-            if session.mapping.calibration is None:
+            if not session.is_calibrated:
                 col.label(text="Not calibrated: the rig waits for a T-pose", icon="ERROR")
             col.label(text=f"{len(session.takes)} takes recorded", icon="ACTION")
             if session.takes:

@@ -2,11 +2,7 @@
 
 import bpy
 
-from ..demoblend_addon import version
-from ..demoblend_addon.actions import PROP_PREFIX
-
-# Every Action the recorder writes carries its raw take's path under this key.
-RECORDED_TAKE_KEY = PROP_PREFIX + "take_file"
+from ..demoblend_addon import capture, version
 
 
 class DEMOBLEND_PT_main(bpy.types.Panel):
@@ -30,9 +26,9 @@ class DEMOBLEND_PT_main(bpy.types.Panel):
 
         box = layout.box()
         box.label(text="Takes and clusters", icon="ACTION")
-        recorded = sum(1 for action in bpy.data.actions if RECORDED_TAKE_KEY in action)
+        recorded = capture.recorded_take_count()  # cached: recounted when the Actions change
         box.label(text=f"{recorded} recorded takes" if recorded else "No takes recorded yet")
-        box.label(text="Clusters: arrive with the modeling tools")
+        box.label(text=f"Clusters: {len(settings.clusters)}" if settings.clusters else "No clusters yet")
 
 
 classes = (DEMOBLEND_PT_main,)

@@ -4,7 +4,7 @@ Run `python tests/benchmarks/bench_capture.py` with a venv's Python that has `bp
 30 s). Measures, on the sample humanoid with the extension enabled as Blender loads it:
 
 * the live path per frame: map the newest samples of the 4 trackers + the right glove
-  (`capture.Mapping.map_live`) and write the pose (`RigBridge.write_pose`, one bulk
+  (`mapping_adapter.Mapping.map_live`) and write the pose (`RigBridge.write_pose`, one bulk
   `foreach_set`), over the shipped pointing take's frames: median / p95 (bar: 0.5 ms);
 * recording: the cost of buffering one device sample (`Recorder` sink, as the reader
   threads call it) over a 10-minute take at 120 Hz (4 trackers, a 60 Hz glove and the
@@ -13,7 +13,7 @@ Run `python tests/benchmarks/bench_capture.py` with a venv's Python that has `bp
   scene's 30 fps and mapped in batches by the session's pumps while recording (here one
   pump per 2000 samples; live, a second of frames per pump), so the stop maps the last frames and writes the Action in bulk;
   also timed with nothing mapped before the stop (every frame mapped at once);
-* reconstruction on the synthetic performer (`sample_rigs.performer.reconstruction_report`)
+* reconstruction on the synthetic performer (`tests.support.take_analysis.reconstruction_report`)
   for every shipped take: hand error where reachable, elbow inside the torso.
 
 Prints a table and writes out/bench/capture.json. Timings are reported, never asserted.
@@ -143,7 +143,7 @@ def bench_recording(m, obj, calibration, ordered):
     # live, a pump maps a second of frames at a time: what that costs the tick it runs in
     newest = session.recorder.newest_ns()
     recording = session.recorder.segment(newest - 3 * NS, newest - 2 * NS)
-    frames = m.recorder.resample(recording, SCENE_FPS)
+    frames = m.recording.resample(recording, SCENE_FPS)
     batch = []
     for _ in range(20):
         mapper = session.mapping.batch_mapper()
@@ -173,16 +173,17 @@ def bpy_data_action(session):
 
 
 def bench_reconstruction():
-    from sample_rigs import humanoid, performer
+    from demoblend_addon import humanoid
     from solver import skeleton_from_bone_table
+    from tests.support import take_analysis
 
     skeleton = skeleton_from_bone_table(*humanoid.bone_table())
     reports = {}
     for name in ("pointing", "pouring", "reaching"):
-        reports[name] = performer.reconstruction_report(TAKES / f"{name}.dbtake", skeleton, humanoid.BONE_MAP)
+        reports[name] = take_analysis.reconstruction_report(TAKES / f"{name}.dbtake", skeleton, humanoid.BONE_MAP)
     try:
-        reports["pointing_vest"] = performer.reconstruction_report(TAKES / "pointing_vest.dbtake", skeleton,
-                                                                   humanoid.BONE_MAP)
+        reports["pointing_vest"] = take_analysis.reconstruction_report(TAKES / "pointing_vest.dbtake", skeleton,
+                                                                       humanoid.BONE_MAP)
     except Exception as exc:  # noqa: BLE001 - report what the vest path says, keep the others
         reports["pointing_vest"] = {"error": f"{type(exc).__name__}: {exc}"}
     trackers = [reports[n] for n in ("pointing", "pouring", "reaching")]
@@ -205,7 +206,7 @@ def main():
         capture = importlib.import_module(f"{package}.demoblend_addon.capture")
         rig = importlib.import_module(f"{package}.demoblend_addon.rig")
         sample = importlib.import_module(f"{package}.demoblend_addon.devices.sample")
-        recorder = importlib.import_module(f"{package}.demoblend_addon.recorder")
+        recording = importlib.import_module(f"{package}.demoblend_addon.recording")
         takefile = importlib.import_module(f"{package}.demoblend_addon.devices.takefile")
 
     bpy.ops.wm.read_homefile(use_empty=True)

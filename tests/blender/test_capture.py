@@ -47,7 +47,10 @@ def takes(tmp_path_factory):
 def m(ext):
     class Modules:
         capture = ext("demoblend_addon.capture")
-        recorder = ext("demoblend_addon.recorder")
+        registry = ext("demoblend_addon.capture.registry")
+        commands = ext("demoblend_addon.commands")
+        runner = ext("demoblend_addon.modal_runner")
+        recording = ext("demoblend_addon.recording")
         anim = ext("demoblend_addon.anim")
         takefile = ext("demoblend_addon.devices.takefile")
         replay = ext("demoblend_addon.devices.replay")
@@ -57,6 +60,7 @@ def m(ext):
         osc = ext("demoblend_addon.devices.osc")
         mdv1 = ext("demoblend_addon.devices.mdv1")
         serial_sources = ext("demoblend_addon.devices.serial_sources")
+        wiimote = ext("demoblend_addon.devices.wiimote")
         ops = ext("operators.capture")
     return Modules
 
@@ -275,6 +279,34 @@ def test_takes_survive_save_and_reload(rig, takes, m, tmp_path):
     assert m.capture.stored_glove_calibration(obj) == gloves  # and the glove's, for the next stream
 
 
+def test_the_main_panel_counts_the_recorded_takes_and_follows_their_changes(rig, takes, tmp_path):
+    import ui_layout
+
+    def shown():
+        labels = ui_layout.labels(ui_layout.draw(bpy.types.DEMOBLEND_PT_main))
+        return [text for text in labels if "recorded" in text]
+
+    assert shown() == ["No takes recorded yet"]
+    assert bpy.ops.demoblend.stream(take=str(takes / "pouring.dbtake")) == {"FINISHED"}
+    recorded = _actions("pouring_")
+    assert shown() == [f"{len(recorded)} recorded takes"]
+    bpy.data.actions.remove(recorded[0])
+    bpy.data.actions.new("Not a take")
+    bpy.context.view_layer.update()  # what the window manager runs before it redraws
+    assert shown() == [f"{len(recorded) - 1} recorded takes"]
+    path = str(tmp_path / "fewer.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.data.actions.remove(bpy.data.actions["Not a take"])  # the file on disk still has it
+    for action in _actions("pouring_")[:2]:
+        bpy.data.actions.remove(action)
+    bpy.data.actions.new("Another")
+    bpy.data.actions.new("And another")  # as many Actions as before: the update recounts, not the number
+    bpy.context.view_layer.update()
+    assert shown() == [f"{len(recorded) - 3} recorded takes"]
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert shown() == [f"{len(recorded) - 1} recorded takes"]
+
+
 # ---------------------------------------------------------------------------------------
 # The same take through real transports
 # ---------------------------------------------------------------------------------------
@@ -291,8 +323,8 @@ def _pump_until(session, done, timeout_s=60.0):
 def _record_replay(m, obj, take, calibration, prefix, kind="trackers"):
     """The reference: `take` replayed (as fast as it drains) into one recording."""
     source = m.replay.ReplaySource(take, speed=None)
-    session = m.capture.LiveSession(obj, [source], calibration=calibration, kind=kind, take_prefix=prefix,
-                                    push_undo=False)
+    config = m.capture.SessionConfig(calibration=calibration, kind=kind, take_prefix=prefix, push_undo=False)
+    session = m.capture.LiveSession(obj, [source], config)
     session.start()
     try:
         assert session.start_recording(t_ns=0, by="test")
@@ -352,8 +384,8 @@ def test_vmc_over_udp_gives_the_poses_of_the_replay(rig, takes, m, tmp_path):
 
     source = m.vmc.VMCSource(port=0, mapping={p: p for p in ("spine", "head", "hand.L", "hand.R")})
     raw = tmp_path / "vmc.dbtake"
-    session = m.capture.LiveSession(rig, [source], calibration=calibration, take_prefix="vmc", push_undo=False,
-                                    raw_take_path=raw)
+    session = m.capture.LiveSession(rig, [source], m.capture.SessionConfig(
+        calibration=calibration, take_prefix="vmc", push_undo=False, raw_take_path=raw))
     session.start()
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -445,8 +477,8 @@ def test_vest_frames_through_a_pty_give_the_poses_of_the_replay(rig, takes, m, p
 
     wires = _vest_frames(m, take)
     source = m.serial_sources.VestSource(port=pty.path)
-    session = m.capture.LiveSession(rig, [source], calibration=calibration, kind="vest", take_prefix="pty",
-                                    push_undo=False)
+    session = m.capture.LiveSession(rig, [source], m.capture.SessionConfig(
+        calibration=calibration, kind="vest", take_prefix="pty", push_undo=False))
     session.start()
     try:
         assert source.wait_state([m.source.SourceState.STALE], 5.0)
@@ -493,7 +525,11 @@ def test_an_unplug_while_recording_keeps_the_frames_recorded(rig, takes, m, pty,
     assert "vest" in action["demoblend_stop_reason"] and "error" in action["demoblend_stop_reason"]
     assert any("everything recorded so far is kept" in text for _level, text in messages)
     kept = m.takefile.read_take(raw)
-    assert len([s for s in kept.samples if s.kind == m.sample.Kind.ORIENTATION]) == half * 5
+    # every frame sent is in the raw take once; held re-sends (FLAG_STALE: the vest fell silent
+    # before the unplug, for however long the machine took) are not frames and are not counted
+    sent = [s for s in kept.samples if s.kind == m.sample.Kind.ORIENTATION and not s.flags & m.sample.FLAG_STALE]
+    assert len(sent) == half * 5
+    assert not kept.damaged
 
 
 # ---------------------------------------------------------------------------------------
@@ -507,8 +543,9 @@ def _replay_session(m, obj, path, speed=None, loop=False, **options):
     calibration, _tpose, _how = m.capture.calibrate_from_take(mapping, take)
     types, offsets = m.capture.take_setup(take)
     source = m.replay.ReplaySource(take, speed=speed, loop=loop)
-    session = m.capture.LiveSession(obj, [source], calibration=calibration, source_types=types,
-                                    tracker_point_offsets=offsets, **options)
+    config = m.capture.SessionConfig(calibration=calibration, source_types=types, tracker_point_offsets=offsets,
+                                     **options)
+    session = m.capture.LiveSession(obj, [source], config)
     return session, source
 
 
@@ -550,6 +587,35 @@ def test_record_operator_and_hidden_meshes_while_streaming(rig, m, tmp_path):
     assert session.poses_written > 0
 
 
+def test_a_key_runs_a_command_of_the_table_through_command_run(rig, m, tmp_path):
+    import synthetic_take
+
+    path = tmp_path / "short.dbtake"
+    synthetic_take.write(path, 1)
+    with pytest.raises(RuntimeError, match="Start the stream first"):
+        bpy.ops.demoblend.command_run(name="record_toggle")
+    session, _source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False,
+                                       take_prefix="Key")
+    session.start()
+    try:
+        _pump_until(session, lambda: session.poses_written > 0, 10.0)
+        assert bpy.ops.demoblend.command_run(name="record_toggle") == {"FINISHED"}
+        assert session.is_recording
+        started = time.monotonic()
+        _pump_until(session, lambda: time.monotonic() - started > 0.5, 10.0)
+        assert bpy.ops.demoblend.command_run(name="param_mark") == {"FINISHED"}
+        _pump_until(session, lambda: time.monotonic() - started > 1.0, 10.0)
+        assert bpy.ops.demoblend.command_run(name="record_toggle") == {"FINISHED"}
+        _pump_until(session, lambda: session.idle, 10.0)
+        with pytest.raises(RuntimeError, match="No controller command 'nope'"):
+            bpy.ops.demoblend.command_run(name="nope")
+    finally:
+        session.stop("done")
+    assert session.takes == ["Key 001"]
+    action = bpy.data.actions["Key 001"]
+    assert action["demoblend_started_by"] == "a key" and action.pose_markers[0].name == "param"
+
+
 def test_the_controller_calibrates_records_and_marks_the_stroke_live(rig, m, tmp_path):
     import synthetic_take
 
@@ -558,9 +624,11 @@ def test_the_controller_calibrates_records_and_marks_the_stroke_live(rig, m, tmp
     source = m.replay.ReplaySource(m.capture.load_take(path), speed=None)
     pulses = []
     source.pulse = lambda: pulses.append(time.monotonic())  # what WiiMoteSource.pulse does: a rumble
-    session = m.capture.LiveSession(rig, [source], performer="Cy", performer_path=tmp_path / "Cy.json",
-                                    take_prefix="Live", push_undo=False, source_types={"wiimote": "wiimote"})
-    assert session.mapping.calibration is None
+    session = m.capture.LiveSession(rig, [source], m.capture.SessionConfig(
+        performer="Cy", performer_path=tmp_path / "Cy.json", take_prefix="Live", push_undo=False))
+    assert not session.is_calibrated
+    # the WiiMote is known by its type, from the take's header ("hid.wiimote"), not by its name
+    assert m.commands.controller_kind(session.source_types["wiimote"]) == "wiimote"
     session.start()
     try:
         _pump_until(session, lambda: session.finished, 20.0)
@@ -579,23 +647,87 @@ def test_the_controller_calibrates_records_and_marks_the_stroke_live(rig, m, tmp
         assert action["demoblend_calibration_origin"] == "wiimote Home"
 
 
+def test_stream_without_a_take_runs_the_configured_devices_blocking_in_background(rig, m, tmp_path):
+    import synthetic_take
+
+    path = tmp_path / "devices.dbtake"
+    demos = synthetic_take.write(path, 2)
+    settings = bpy.context.scene.demoblend_capture
+    settings.use_replay, settings.replay_path, settings.replay_speed = True, str(path), 0.0
+    settings.save_performer_file = False
+    # background mode: the modal runner runs the stream's steps blocking, until the replay ends
+    assert bpy.ops.demoblend.stream(duration=60.0) == {"FINISHED"}
+    assert m.capture.active_session() is None
+    takes = _actions("Take_")
+    assert [a.name for a in takes] == ["Take_01", "Take_02"]  # WiiMote Home, then A ... A per demonstration
+    for action, (start, stroke, _end) in zip(takes, demos):
+        assert action.pose_markers[0].frame == 1 + round((stroke - start) * 30)
+    assert rig.data.demoblend_calibration.origin == "wiimote Home"
+
+
+def test_a_controller_command_is_a_row_of_the_table_and_the_controller_is_known_by_its_type(m):
+    commands, Sample, Kind = m.commands, m.sample.Sample, m.sample.Kind
+    bits = m.wiimote.BUTTON_BITS
+    plus_and_a = bits["plus"] | bits["a"]
+    sample = Sample("remote", "buttons", 0, None, None, Kind.BUTTONS, (plus_and_a, plus_and_a, 0))
+    # by type: a WiiMote named "remote" is a controller, a device named "wiimote" of another type is not
+    assert commands.presses_in(sample, {"remote": m.wiimote.WiiMoteSource.source_type}) == [
+        ("wiimote", "a", "record_toggle")]
+    named_wiimote = Sample("wiimote", "buttons", 0, None, None, Kind.BUTTONS, sample.data)
+    assert commands.presses_in(named_wiimote, {"wiimote": "serial.5dt"}) == []
+    taken = []
+    commands.add_command("example_next", lambda press: taken.append(press.label) or True, "the next example",
+                         label="next")
+    commands.bind("wiimote", "plus", "example_next")
+    try:
+        presses = commands.presses_in(sample, {"remote": "hid.wiimote"})
+        assert presses == [("wiimote", "plus", "example_next"), ("wiimote", "a", "record_toggle")]
+        press = commands.Press(None, "example_next", "wiimote", "plus", "remote", 0, None)
+        assert commands.run_press(press) and taken == ["remote Plus"]
+        assert "Plus: next" in commands.button_legend("wiimote")
+        with pytest.raises(ValueError, match="exists already"):
+            commands.add_command("example_next", lambda press: True, "again")
+    finally:
+        commands.remove_command("example_next")
+    assert ("wiimote", "plus") not in commands.BINDINGS and "example_next" not in commands.COMMANDS
+    legend = commands.button_legend("wiimote")  # the capture's rows first; other tools may add theirs
+    assert legend.startswith("A: record  B: stroke  Home: calibrate") and "Plus" not in legend
+
+
 def _event(kind, value="PRESS", ctrl=False, shift=False):
     """An event as the window manager hands it to a modal (background mode makes none)."""
     return types.SimpleNamespace(type=kind, value=value, ctrl=ctrl, oskey=False, shift=shift)
 
 
-def _stream_operator(m, session):
-    """The streaming operator's own modal, cancel, _finish and _redraw on a stand-in instance
-    (an Operator cannot be instantiated outside bpy.ops): the session and a real window-manager
-    timer are set up as invoke() does; only report() is recorded."""
-    cls = m.ops.DEMOBLEND_OT_stream
-    methods = {name: getattr(cls, name) for name in ("modal", "cancel", "_finish", "_redraw")}
-    operator = type("StreamOperator", (), methods)()
+def _modal_operator(m, cls, job):
+    """An operator class's own modal() and cancel() on a stand-in instance (an Operator cannot
+    be instantiated outside bpy.ops), its job started on the modal runner with a real
+    window-manager timer, as invoke() does through `modal_runner.start_modal` (which adds the
+    modal handler of a window background mode does not have); only report() is recorded."""
+    operator = type(cls.__name__, (), {"modal": cls.modal, "cancel": cls.cancel})()
     operator.reports = []
     operator.report = lambda level, text: operator.reports.append((level, text))
-    operator._session = session
-    operator._timer = bpy.context.window_manager.event_timer_add(m.ops.TIMER_STEP_S, window=None)
+    job.start(bpy.context)
+    runner = m.runner.ModalRunner(job)
+    runner.add_timer(bpy.context.window_manager, None)
+    operator._modal_runner = runner
     return operator
+
+
+def _stream_operator(m, session):
+    """The streaming operator's modal on `session` (see `_modal_operator`)."""
+    return _modal_operator(m, m.ops.DEMOBLEND_OT_stream, m.capture.StreamJob(session))
+
+
+def _esc_until_over(operator, timeout_s=10.0):
+    """Esc only asks the stream to stop: the timer ticks after it end it, its take written."""
+    result = operator.modal(bpy.context, _event("ESC"))
+    deadline = time.monotonic() + timeout_s
+    while result == {"RUNNING_MODAL"}:
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.002)
+        result = operator.modal(bpy.context, _event("TIMER"))
+    return result
 
 
 def _tick_until(operator, done, timeout_s=10.0):
@@ -612,7 +744,7 @@ def test_the_modal_refuses_undo_streams_on_timer_ticks_and_esc_keeps_the_take(ri
 
     path = tmp_path / "short.dbtake"
     synthetic_take.write(path, 1)
-    classify = m.ops.classify_event
+    classify = m.runner.classify_event
     assert classify(_event("Z", ctrl=True)) == classify(_event("Z", ctrl=True, shift=True)) == "UNDO"
     assert classify(_event("Z", value="RELEASE", ctrl=True)) == "PASS"
     assert classify(_event("Z")) == "PASS"  # a plain Z is the user's
@@ -620,14 +752,13 @@ def test_the_modal_refuses_undo_streams_on_timer_ticks_and_esc_keeps_the_take(ri
     assert classify(_event("TIMER")) == "TIMER" and classify(_event("MOUSEMOVE")) == "PASS"
 
     session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
-    session.start()
-    operator = _stream_operator(m, session)
+    operator = _stream_operator(m, session)  # starts the session
     try:
         # the timer ticks pump the session: the rig moves
         _tick_until(operator, lambda: session.poses_written > 0)
         # Ctrl+Z is swallowed with a message; the stream runs on
         assert operator.modal(bpy.context, _event("Z", ctrl=True)) == {"RUNNING_MODAL"}
-        assert operator.reports == [({"WARNING"}, m.ops.UNDO_REFUSED)]
+        assert operator.reports == [({"WARNING"}, m.capture.StreamJob.undo_refused)]
         assert operator.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}
         # Edit > Undo from the menu cannot be refused: the stream survives it and keeps posing the rig
         bpy.ops.ed.undo_push(message="before")
@@ -640,8 +771,8 @@ def test_the_modal_refuses_undo_streams_on_timer_ticks_and_esc_keeps_the_take(ri
         # Esc during a recording stops the stream, keeps the take and removes the timer
         assert session.start_recording(by="test")
         _tick_until(operator, lambda: session.poses_written > written + 30)
-        assert operator.modal(bpy.context, _event("ESC")) == {"FINISHED"}
-        assert not session.running and not source.running and operator._timer is None
+        assert _esc_until_over(operator) == {"FINISHED"}
+        assert not session.running and not source.running and operator._modal_runner.timer is None
         assert session.takes == ["Take 001"]
         action = bpy.data.actions["Take 001"]
         assert action["demoblend_stop_reason"] == "Esc" and action["demoblend_frames"] >= 5
@@ -658,20 +789,18 @@ def test_a_cancelled_modal_writes_its_take_and_a_failing_tick_releases_the_devic
     # Blender cancels a modal it ends itself (its window closes): the take recorded is kept
     session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False,
                                       take_prefix="Cancelled")
-    session.start()
     operator = _stream_operator(m, session)
     try:
         assert session.start_recording(by="test")
         _tick_until(operator, lambda: session.poses_written > 10)
         operator.cancel(bpy.context)
-        assert not session.running and not source.running and operator._timer is None
+        assert not session.running and not source.running and operator._modal_runner.timer is None
         assert session.takes == ["Cancelled 001"]
     finally:
         session.stop("done")
 
     # a bug inside one tick: reported with the generic prefix, the stream stopped, every device closed
     session, source = _replay_session(m, rig, path, speed=1.0, loop=True, controller=False, push_undo=False)
-    session.start()
     operator = _stream_operator(m, session)
 
     def broken(*_args):
@@ -687,7 +816,7 @@ def test_a_cancelled_modal_writes_its_take_and_a_failing_tick_releases_the_devic
             time.sleep(0.002)
         assert result == {"CANCELLED"}
         assert not session.running and not source.running and m.capture.active_session() is None
-        assert operator._timer is None
+        assert operator._modal_runner.timer is None
         level, text = operator.reports[-1]
         assert level == {"ERROR"} and text.startswith("DemoBlend internal error (ZeroDivisionError)")
     finally:
@@ -704,17 +833,10 @@ def test_the_calibrate_countdown_captures_the_t_pose_after_it_and_esc_cancels_it
     source = m.replay.ReplaySource(take, speed=1.0, loop=True)
     session = m.capture.LiveSession(rig, [source], controller=False, push_undo=False, source_types=source_types,
                                     tracker_point_offsets=offsets)
-    cls = m.ops.DEMOBLEND_OT_calibrate
-    methods = {name: getattr(cls, name) for name in ("modal", "cancel", "_end")}
 
     def countdown(seconds):
-        """The operator's own modal on a stand-in instance, set up as its invoke() does."""
-        operator = type("CalibrateOperator", (), methods)()
-        operator.reports = []
-        operator.report = lambda level, text: operator.reports.append((level, text))
-        operator._left = seconds
-        operator._timer = bpy.context.window_manager.event_timer_add(0.1, window=None)
-        return operator
+        """The calibrate operator's own modal on a stand-in instance, its countdown job on the runner."""
+        return _modal_operator(m, m.ops.DEMOBLEND_OT_calibrate, m.capture.CountdownJob(seconds))
 
     session.start()
     try:
@@ -723,18 +845,20 @@ def test_the_calibrate_countdown_captures_the_t_pose_after_it_and_esc_cancels_it
         assert cancelled.modal(bpy.context, _event("TIMER")) == {"RUNNING_MODAL"}
         assert cancelled.modal(bpy.context, _event("MOUSEMOVE")) == {"PASS_THROUGH"}
         assert cancelled.modal(bpy.context, _event("ESC")) == {"CANCELLED"}
-        assert cancelled._timer is None and session.calibrating is None
+        assert cancelled._modal_runner.timer is None and session.calibrating is None
+        assert ({"INFO"}, "Calibration cancelled") in cancelled.reports
         operator = countdown(0.3)
         results = [operator.modal(bpy.context, _event("TIMER")) for _ in range(3)]
-        assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}] and operator._timer is None
+        assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}]
+        assert operator._modal_runner.timer is None
         assert session.calibrating is not None  # the half second after the countdown is still to come
-        _pump_until(session, lambda: session.mapping.calibration is not None, 10.0)
+        _pump_until(session, lambda: session.is_calibrated, 10.0)
         assert rig.data.demoblend_calibration.origin == "the Calibrate countdown"
         assert json.loads(rig.data.demoblend_calibration.data)["scale_factors"]
         # Blender ending the countdown itself (a file load) removes its timer too
         ended = countdown(3.0)
         ended.cancel(bpy.context)
-        assert ended._timer is None
+        assert ended._modal_runner.timer is None
     finally:
         session.stop("done")
 
@@ -762,7 +886,7 @@ def test_the_stream_stops_when_blender_quits(rig, m, tmp_path):
     # Blender 5.x runs exit_pre handlers; 4.5 has none, so Python's atexit does it there
     hooks = [fn for fn in getattr(bpy.app.handlers, "exit_pre", []) if fn.__module__.startswith(PACKAGE)]
     assert hooks or bpy.app.version < (5, 0, 0)
-    for fn in hooks or [m.capture._at_exit]:
+    for fn in hooks or [m.registry._at_exit]:
         fn()
     assert not session.running and not source.running
 
@@ -802,6 +926,7 @@ def test_the_capture_panels_draw_idle_and_while_streaming(rig, m, tmp_path):
 
     idle = draw_all()
     assert "'DemoBlend Humanoid' is not calibrated" in idle
+    assert {"A: record", "B: stroke", "Home: calibrate"} <= set(idle)  # the WiiMote's rows of the command table
     assert not any(text.startswith("glove.") for text in idle)
     m.capture.store_glove_calibration(rig, {"glove.R": {"open": [0.1] * 5, "fist": [0.9] * 5},
                                             "glove.L": {"open": [0.1] * 5, "fist": []}})
@@ -887,7 +1012,7 @@ def _glove_line(values):
 def test_the_glove_is_calibrated_live_through_a_pty_and_the_fingers_follow_it(rig, m, ext, pty, tmp_path):
     import synthetic_take
 
-    mapping_module = ext("solver.mapping")
+    fingers = ext("solver.fingers")
     path = tmp_path / "trackers.dbtake"
     synthetic_take.write(path, 1, glove=False)
     take = m.capture.load_take(path)
@@ -895,8 +1020,8 @@ def test_the_glove_is_calibrated_live_through_a_pty_and_the_fingers_follow_it(ri
     performer_file = m.capture.write_performer_file(tmp_path / "Gil.json", calibration, tpose, performer="Gil")
     trackers = m.replay.ReplaySource(take, speed=1.0, loop=True)
     glove = m.serial_sources.CsvGloveSource(port=pty.path, channel="glove.R")
-    session = m.capture.LiveSession(rig, [trackers, glove], calibration=calibration, performer_path=performer_file,
-                                    controller=False, push_undo=False)
+    session = m.capture.LiveSession(rig, [trackers, glove], m.capture.SessionConfig(
+        calibration=calibration, performer_path=performer_file, controller=False, push_undo=False))
     with pytest.raises(RuntimeError, match="Start the stream"):
         bpy.ops.demoblend.glove_calibrate(pose="OPEN")
     open_hand, fist = (100, 120, 110, 105, 90), (900, 880, 910, 870, 860)
@@ -936,23 +1061,23 @@ def test_the_glove_is_calibrated_live_through_a_pty_and_the_fingers_follow_it(ri
         assert json.loads(performer_file.read_text())["glove"] == stored
         # now the glove sends normalised curls, and the live pose curls every finger by them
         hold(half)
-        expected = mapping_module.finger_curl_rotations(chains, np.full(5, 0.5))
+        expected = fingers.finger_curl_rotations(chains, np.full(5, 0.5))
         assert np.allclose(np.abs(np.sum(finger_pose() * expected, axis=-1)), 1.0, atol=1e-6)
         assert np.min(np.abs(finger_pose()[:, 0])) < 0.99  # really bent, not at rest
         hold(fist)
-        expected = mapping_module.finger_curl_rotations(chains, np.ones(5))
+        expected = fingers.finger_curl_rotations(chains, np.ones(5))
         assert np.allclose(np.abs(np.sum(finger_pose() * expected, axis=-1)), 1.0, atol=1e-6)
     finally:
         session.stop("done")
     # the next stream on this armature starts with the glove calibrated
     again = m.serial_sources.CsvGloveSource(port=pty.path, channel="glove.R")
     assert not again.calibration.complete
-    m.capture.LiveSession(rig, [again], calibration=calibration, push_undo=False)
+    m.capture.LiveSession(rig, [again], m.capture.SessionConfig(calibration=calibration, push_undo=False))
     assert again.calibration.complete and again.calibration.to_dict() == stored["glove.R"]
     # and the performer file carries it onto another armature
     other = mixamo_rig()
     _detect(other)
-    assert "glove.R calibrated" in m.capture.load_calibration_file(other, performer_file)
+    assert "glove.R calibrated" in m.capture.load_calibration(other, performer_file)
     assert json.loads(other.data.demoblend_calibration.glove) == stored
 
 
@@ -1041,14 +1166,7 @@ def test_bad_input_is_reported_and_leaves_the_scene_untouched(rig, takes, tmp_pa
     not_a_take.write_bytes(b"hello, this is not a take")
     with pytest.raises(RuntimeError, match="not a DemoBlend take file"):
         bpy.ops.demoblend.stream(take=str(not_a_take))
-    corrupt = tmp_path / "corrupt.dbtake"
-    data = bytearray((takes / "pointing.dbtake").read_bytes())
-    data[len(data) // 2] ^= 0xFF  # one flipped byte mid-file
-    corrupt.write_bytes(bytes(data))
-    with pytest.raises(RuntimeError, match=r"damaged: .*corrupt.dbtake: corrupt record at byte \d+"):
-        bpy.ops.demoblend.stream(take=str(corrupt))
-    with pytest.raises(RuntimeError, match="damaged"):
-        bpy.ops.demoblend.calibrate(take=str(corrupt))
+    # a damaged take is no longer refused: tests/blender/test_take_damage.py (issue 9)
     assert _scene_state(rig) == before
 
     bare = bpy.data.objects.new("Bare", bpy.data.armatures.new("Bare"))

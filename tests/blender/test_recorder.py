@@ -14,7 +14,7 @@ NS = 1_000_000_000
 @pytest.fixture
 def mods(ext):
     class M:
-        rec = ext("demoblend_addon.recorder")
+        rec = ext("demoblend_addon.recording")
         actions = ext("demoblend_addon.actions")
         sample = ext("demoblend_addon.devices.sample")
         anim = ext("demoblend_addon.anim")

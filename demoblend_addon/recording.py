@@ -1,4 +1,4 @@
-"""The take recorder: every device sample buffered as it arrives, one Action written at stop.
+"""The recording: every device sample buffered as it arrives, its timebase, and resampling.
 
 Reader threads hand each sample to `Recorder.sink` (a `Source.add_sink` callable), so what
 is recorded never depends on how often Blender's main loop ticks. Samples go into chunked,
@@ -10,10 +10,10 @@ the main thread sees that press late.
 `Recorder.segment(t0, t1)` copies a time span out; `resample_frames` puts every channel
 on the scene's frame grid (positions lerped, quaternions slerped; the samples' timestamps
 are the timebase, see `Timebase`), ready for the solver's `map_batch` (the live session
-maps a take in batches while it records, `capture.LiveSession._premap`); at stop
+maps a take in batches while it records, `capture.session.LiveSession._premap`); at stop
 `actions.write_pose_action` writes ONE Action in bulk.
 
-No bpy here.
+No bpy here: this module is pure (numpy and the device samples).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..solver import quat
-from ..solver.mapping import GLOVE_CHANNELS
+from ..solver.body import GLOVE_CHANNELS
 from .devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 
 log = logging.getLogger(__package__)
