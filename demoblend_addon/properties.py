@@ -2,9 +2,22 @@
 
 import bpy
 
+from .clusters import properties as cluster_properties
+
+PHASE_ITEMS = (
+    ("MODELING", "Modeling", "Record and edit example motions in clusters", 0),
+    ("TRAINING", "Training", "Solve clusters toward targets and bake gestures", 1),
+)
+
 
 def _is_armature(_self, obj):
     return obj.type == "ARMATURE"
+
+
+def _active_cluster_changed(settings, _context):
+    from .clusters import display
+
+    display.show_active_example(settings.id_data)
 
 
 class DemoBlendSceneSettings(bpy.types.PropertyGroup):
@@ -20,6 +33,12 @@ class DemoBlendSceneSettings(bpy.types.PropertyGroup):
         type=bpy.types.Object,
         poll=_is_armature,
     )
+    clusters: bpy.props.CollectionProperty(type=cluster_properties.DEMOBLEND_PG_cluster)
+    active_cluster_index: bpy.props.IntProperty(
+        name="Active Cluster", description="The cluster the modeling tools act on", default=0, min=0,
+        update=_active_cluster_changed)
+    phase: bpy.props.EnumProperty(name="Phase", description="Modeling (examples) or training (bakes)",
+                                  items=PHASE_ITEMS, default="MODELING")
 
 
 classes = (DemoBlendSceneSettings,)
@@ -27,6 +46,7 @@ _register_classes, _unregister_classes = bpy.utils.register_classes_factory(clas
 
 
 def register():
+    cluster_properties.register()  # before the settings that hold them
     _register_classes()
     bpy.types.Scene.demoblend = bpy.props.PointerProperty(type=DemoBlendSceneSettings)
 
@@ -34,3 +54,4 @@ def register():
 def unregister():
     del bpy.types.Scene.demoblend
     _unregister_classes()
+    cluster_properties.unregister()
