@@ -8,7 +8,7 @@ package `solver` and as a sub-package of the installed extension.
 
 Inverse blending in three calls (paper §5; see `inverse_blend`):
 
-    cluster = Cluster([MotionClip(skeleton, rotations, root, fps, param_frame), ...])
+    cluster = Cluster([MotionClip(skeleton, rotations, root, fps, param_frame, frame_start=1), ...])
     blender = InverseBlender(cluster, PositionConstraint("hand.R"), k=8)   # once
     result = blender.solve(target)              # per target (warm_start= for live follow)
     motion = blender.blend_motion(result)       # the whole time-aligned motion, to bake
@@ -18,8 +18,9 @@ from .errors import SolverError
 from .skeleton import Skeleton, bone_rest_matrix, compose_matrices, skeleton_from_bone_table
 from . import quat
 from .clip import MotionClip
+from .pose import WorldPose
 from .align import Timeline, aligned_timeline, align_clips, warp_frames
-from .blend import Cluster, blend_quaternions, blend_translations, cluster_reference, normalize_weights
+from .blend import COMMON_STARTS, Cluster, blend_quaternions, blend_translations, cluster_reference, normalize_weights
 from .constraints import (
     Constraint, ConstraintSet, HeightRangeConstraint, PlanarConstraint, PointingConstraint,
     PositionConstraint, RotationConstraint,
@@ -29,15 +30,14 @@ from .optimize import OPTIMIZERS
 from .inverse_blend import BatchResult, InverseBlender, SolveResult
 from .bvh import BvhMotion, parse_bvh, read_bvh
 from . import ik, calibration
-from .ik import ArmBatchSolution, ArmChain, ArmSolution, TorsoCapsule, solve_arm, solve_arm_batch
-from .calibration import (
-    Calibration, MappedFrame, SpineChain, calibrate, distribute_spine, map_frame, mounting_offset,
-    scale_factor,
-)
+from .ik import ArmBatchSolution, ArmChain, ArmSolution, TorsoCapsule, solve_arm_batch
+from .ik_scalar import solve_arm
+from .calibration import Calibration, MappedFrame, calibrate, map_frame, mounting_offset, scale_factor
+from .spine import SpineChain, distribute_spine
 
 __all__ = [
     "SolverError", "Skeleton", "bone_rest_matrix", "compose_matrices", "quat", "skeleton_from_bone_table",
-    "MotionClip", "Timeline", "aligned_timeline", "align_clips", "warp_frames",
+    "MotionClip", "WorldPose", "COMMON_STARTS", "Timeline", "aligned_timeline", "align_clips", "warp_frames",
     "Cluster", "blend_quaternions", "blend_translations", "cluster_reference", "normalize_weights",
     "Constraint", "ConstraintSet", "HeightRangeConstraint", "PlanarConstraint", "PointingConstraint",
     "PositionConstraint", "RotationConstraint",

@@ -7,6 +7,9 @@ examples' (so its timing follows the weights), and every output frame maps piece
 linearly into each example: the same fraction of the lead-in (or of the follow-through)
 in every example. The output's parameterization frame therefore lands exactly on an
 integer frame, where every example is at its own parameterization frame.
+
+Frame numbers are Blender's, on each clip's own timeline (see `clip`); the output timeline
+is counted in 0-based samples until `Cluster.blend_motion` gives it a frame_start.
 """
 
 from dataclasses import dataclass
@@ -20,13 +23,15 @@ from .errors import SolverError
 class Timeline:
     """The time warp of a blend: where each output frame samples each example.
 
-    sample_frames: (k, F) fractional source frames, one row per example.
-    param_frame: output frame (integer) at which every example is at its param frame.
+    sample_frames: (k, F) fractional source frames, one row per example, each in that
+        example's own Blender frame numbers (what `MotionClip.sample` takes).
+    param_index: the 0-based output sample at which every example is at its param frame
+        (the blended clip's param frame is its frame_start + param_index).
     fps: output frame rate.
     """
 
     sample_frames: np.ndarray
-    param_frame: int
+    param_index: int
     fps: float
 
     @property
@@ -35,7 +40,7 @@ class Timeline:
 
 
 def warp_frames(clip, phase):
-    """Source frames of `clip` at alignment phases (...), phase in [0, 2].
+    """Source frames (Blender frame numbers) of `clip` at alignment phases (...), phase in [0, 2].
 
     Phase 0 is the trim start, 1 the parameterization frame, 2 the trim end; in between
     the map is linear, so equal phases mean corresponding moments of different examples.

@@ -13,6 +13,10 @@ become the clip's root translation (relative to its OFFSET); per-joint position 
 of other joints (some exporters write them, nearly constant) are dropped -- the rig keeps
 its OFFSETs. A root that never moves and has one child (a "reference" node) is dropped and
 its child becomes the root, so the root translation is the body's.
+
+End Sites become the skeleton's `tips` (where a leaf bone ends, for pointing axes). Frames:
+the file's first frame is Blender frame 1 (as the BVH importer places it, and as BVH tools
+count), so `BvhMotion.clip(param_frame)` takes the frame numbers an annotation gives.
 """
 
 import math
@@ -51,10 +55,14 @@ class BvhMotion:
     def n_frames(self):
         return self.rotations.shape[0]
 
-    def clip(self, param_frame, trim=None):
-        """A MotionClip of this take with its parameterization frame (0-based) and trim."""
+    def clip(self, param_frame, trim=None, frame_start=1):
+        """A MotionClip of this take; param_frame and trim are Blender frame numbers.
+
+        frame_start: the frame number of the file's first frame -- 1, as Blender's BVH
+        importer places it by default (its "Start Frame"), and as BVH tools count frames.
+        """
         return MotionClip(self.skeleton, self.rotations, self.root_translation, self.fps,
-                          param_frame, trim, self.name)
+                          param_frame, trim, self.name, frame_start=frame_start)
 
 
 def read_bvh(path, scale=0.01, z_up=True):
@@ -207,7 +215,8 @@ def parse_bvh(text, scale=0.01, z_up=True, name="", source="<bvh>"):
         # The root's offset is in the armature frame, which is now Z up.
         offsets = offsets.copy()
         offsets[0] = quat.rotate(rest_rotations[0], offsets[0])
-    skeleton = Skeleton(tuple(names), np.array(parents), offsets * scale, rest_rotations)
     ends = {k: np.array(v) * scale for k, v in end_sites.items() if k in names}
+    # End Sites are the bones' tips: where a leaf bone points (see Skeleton.bone_axis).
+    skeleton = Skeleton(tuple(names), np.array(parents), offsets * scale, rest_rotations, ends)
     return BvhMotion(skeleton, quat.make_continuous(rotations, axis=0), root_translation * scale,
                      1.0 / frame_time, ends, name)

@@ -3,9 +3,16 @@
 A clip is what one cluster example becomes once it is sampled out of its Action: local
 pose rotations per frame and joint (Blender `rotation_quaternion`, w-first), the root
 joint's location per frame, the frame rate, the trim range and the parameterization frame.
-Frame numbers are 0-based indices into the clip's samples (the Blender side subtracts the
-Action's first sampled frame); they may be fractional, and a clip is sampled between its
-frames by slerp (rotations) and linear interpolation (root translation).
+
+Frames: every frame in the solver's API (`param_frame`, `trim`, `sample`, `world`, the
+blended motion's `param_frame`) is a Blender frame number on the clip's own timeline: the
+clip's first sample is frame `frame_start` (1 for a take at Blender's default start, and
+the BVH importer's first frame), so the number Blender shows for a marker is the number to
+pass. `frame_start` has no default -- a number meant as a 0-based index cannot silently
+shift an example by a frame. Sample rows (0-based, into `rotations`) appear only as
+`index_of(frame)` and `param_index`; seconds convert with `frame_at(seconds)` (seconds
+after the first sample). Frames may be fractional: a clip is sampled between its frames by
+slerp (rotations) and linear interpolation (root translation).
 """
 
 from dataclasses import dataclass, field
@@ -14,6 +21,7 @@ import numpy as np
 
 from . import quat
 from .errors import SolverError
+from .pose import WorldPose
 from .skeleton import Skeleton
 
 
@@ -26,8 +34,12 @@ class MotionClip:
     root_translation: (F, 3) location of joint 0 (the skeleton's root) in its rest frame,
         Blender's `location` channel; None means the root stays on its rest position.
     fps: frames per second of the samples.
-    param_frame: the parameterization frame (stroke / final frame), inside the trim range.
-    trim: (first, last) frames of the example's useful part, inclusive; None = whole clip.
+    param_frame: the parameterization frame (stroke / final frame), a Blender frame number
+        (see the module docstring), inside the trim range.
+    trim: (first, last) Blender frame numbers of the example's useful part, inclusive;
+        None = the whole clip, frame_start .. frame_start + n_frames - 1.
+    frame_start: keyword, required: the Blender frame number of the first sample (row 0),
+        e.g. the Action's first keyed frame; 1 for a take imported at Blender's default start.
     """
 
     skeleton: Skeleton
@@ -37,6 +49,7 @@ class MotionClip:
     param_frame: float = None
     trim: tuple = None
     name: str = ""
+    frame_start: float = field(default=None, kw_only=True)
     _cache: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -68,27 +81,43 @@ class MotionClip:
         fps = float(self.fps)
         if not np.isfinite(fps) or fps <= 0.0:
             raise SolverError(f"{label}: fps must be positive, got {self.fps}")
+        if self.frame_start is None:
+            raise SolverError(
+                f"{label}: give frame_start=, the Blender frame number of its first sample (1 for "
+                f"a take that starts at Blender's default frame 1); param_frame and trim are "
+                f"frame numbers on that timeline")
+        try:
+            frame_start = float(self.frame_start)
+        except (TypeError, ValueError):
+            raise SolverError(f"{label}: frame_start must be a number, got {self.frame_start!r}") from None
+        if not np.isfinite(frame_start):
+            raise SolverError(f"{label}: frame_start must be finite, got {self.frame_start!r}")
+        last = frame_start + n_frames - 1
         if self.trim is None:
-            trim = (0.0, float(n_frames - 1))
+            trim = (frame_start, last)
         else:
             trim = (float(self.trim[0]), float(self.trim[1]))
-            if not (0.0 <= trim[0] <= trim[1] <= n_frames - 1):
+            if not (frame_start <= trim[0] <= trim[1] <= last):
                 raise SolverError(
                     f"{label}: trim range {trim[0]:g}..{trim[1]:g} must lie inside frames "
-                    f"0..{n_frames - 1} with first <= last")
+                    f"{frame_start:g}..{last:g} with first <= last")
         if self.param_frame is None:
             raise SolverError(
                 f"{label} has no parameterization frame: mark the stroke (or final) frame first")
         param_frame = float(self.param_frame)
         if not (trim[0] <= param_frame <= trim[1]):
+            # A 0-based sample index passed as a frame number lands one frame early: say so.
+            hint = (f" (frames are Blender frame numbers from frame_start={frame_start:g}; a "
+                    f"0-based index is one lower)" if param_frame == trim[0] - 1 else "")
             raise SolverError(
                 f"{label}: parameterization frame {param_frame:g} lies outside its trim range "
-                f"{trim[0]:g}..{trim[1]:g}")
+                f"{trim[0]:g}..{trim[1]:g}{hint}")
         object.__setattr__(self, "rotations", rotations)
         object.__setattr__(self, "root_translation", root)
         object.__setattr__(self, "fps", fps)
         object.__setattr__(self, "trim", trim)
         object.__setattr__(self, "param_frame", param_frame)
+        object.__setattr__(self, "frame_start", frame_start)
         object.__setattr__(self, "_cache", {})
 
     # -- shape -----------------------------------------------------------------------
@@ -100,6 +129,24 @@ class MotionClip:
     @property
     def n_joints(self):
         return self.rotations.shape[1]
+
+    @property
+    def frame_end(self):
+        """Blender frame number of the last sample."""
+        return self.frame_start + self.n_frames - 1
+
+    @property
+    def param_index(self):
+        """The parameterization frame as a (fractional) 0-based row of `rotations`."""
+        return self.param_frame - self.frame_start
+
+    def index_of(self, frames):
+        """0-based (fractional) sample rows of Blender frame numbers `frames`."""
+        return np.asarray(frames, dtype=float) - self.frame_start
+
+    def frame_at(self, seconds):
+        """Blender frame number `seconds` after the first sample."""
+        return self.frame_start + np.asarray(seconds, dtype=float) * self.fps
 
     @property
     def lead_in(self):
@@ -114,8 +161,11 @@ class MotionClip:
     # -- sampling --------------------------------------------------------------------
 
     def sample(self, frames):
-        """Rotations (..., J, 4) and root translation (..., 3) at (fractional) frames (...)."""
-        frames = np.clip(np.asarray(frames, dtype=float), 0.0, self.n_frames - 1)
+        """Rotations (..., J, 4) and root translation (..., 3) at (fractional) Blender frames (...).
+
+        Frames outside the clip hold its first / last sample.
+        """
+        frames = np.clip(self.index_of(frames), 0.0, self.n_frames - 1)
         lo = np.floor(frames).astype(np.int64)
         hi = np.minimum(lo + 1, self.n_frames - 1)
         t = frames - lo
@@ -132,11 +182,23 @@ class MotionClip:
         return pose
 
     def with_markers(self, param_frame=None, trim=None):
-        """A copy with another parameterization frame and/or trim range."""
+        """A copy with another parameterization frame and/or trim range (Blender frame numbers)."""
         return MotionClip(
             self.skeleton, self.rotations, self.root_translation, self.fps,
             self.param_frame if param_frame is None else param_frame,
-            self.trim if trim is None else trim, self.name)
+            self.trim if trim is None else trim, self.name, frame_start=self.frame_start)
+
+    def world(self, frames=None):
+        """Armature-space joint transforms at Blender frames (default: every sample).
+
+        A `WorldPose` (positions (..., J, 3), rotations (..., J, 4)); for one frame number the
+        leading axis is dropped. Same convention as Blender's `PoseBone.matrix`.
+        """
+        if frames is None:
+            rotations, root = self.rotations, self.root_translation
+        else:
+            rotations, root = self.sample(frames)
+        return WorldPose.of(self.skeleton, rotations, root)
 
 
 def check_same_skeleton(clips):

@@ -62,6 +62,15 @@ class Constraint:
         """[(vector in the effector's frame, is_point)]: what residual() receives in world space."""
         raise NotImplementedError
 
+    def bind(self, skeleton):
+        """This constraint with anything it takes from the rig filled in (default: itself)."""
+        return self
+
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        """A target (..., target_size) that an effector at position (..., 3), rotation
+        (..., 4) meets exactly (pointing: `point_distance` along its ray)."""
+        raise NotImplementedError
+
     def residual(self, vectors, target):
         """Residual (..., residual_size) from world vectors (..., n, 3) and target (..., target_size)."""
         raise NotImplementedError
@@ -117,6 +126,9 @@ class PositionConstraint(Constraint):
     def residual(self, vectors, target):
         return vectors[..., 0, :] - target
 
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        return position + quat.rotate(rotation, self.offset)
+
     def features(self, vectors):
         return vectors[..., 0, :]
 
@@ -128,27 +140,54 @@ class PointingConstraint(Constraint):
     """2-DOF: the ray from `origin` along `axis` (both in the effector's frame) hits the target.
 
     Residual: world axis minus the unit direction from the ray origin to the target (three
-    numbers, two degrees of freedom); its norm is the chordal pointing angle. Blender bones
-    point along their local +Y, the default axis.
+    numbers, two degrees of freedom); its norm is the chordal pointing angle.
+
+    axis=None (default): the effector bone's own direction, taken from the rig when the
+    constraint is bound to a skeleton (`InverseBlender` does it) -- `Skeleton.bone_axis`:
+    the bone's tip when the rig records one (a BVH End Site, a Blender bone's tail); else on
+    rigs whose rest orients the bones (Blender's: a bone lies along its local +Y) local +Y;
+    else (BVH rigs: every rest frame parallel to the root's, so +Y means nothing) toward the
+    bone's child (the children's mean offset when it has several), or for a leaf without an
+    End Site its parent's direction continued. `axis_source` says which was used ("given",
+    "tip", "+Y", "child '<name>'", "children", "parent").
     """
 
     kind = "pointing"
     feature_size = 3
 
-    def __init__(self, effector, axis=(0.0, 1.0, 0.0), origin=(0.0, 0.0, 0.0), priority=1.0,
+    def __init__(self, effector, axis=None, origin=(0.0, 0.0, 0.0), priority=1.0,
                  normalization=None):
         super().__init__(effector, priority, normalization)
-        axis = _vec3(axis, "pointing axis")
-        if np.linalg.norm(axis) < 1e-9:
-            raise SolverError(f"pointing constraint on '{effector}': the axis has zero length")
-        self.axis = axis / np.linalg.norm(axis)
+        if axis is None:
+            self.axis, self.axis_source = None, None
+        else:
+            axis = _vec3(axis, "pointing axis")
+            if np.linalg.norm(axis) < 1e-9:
+                raise SolverError(f"pointing constraint on '{effector}': the axis has zero length")
+            self.axis, self.axis_source = axis / np.linalg.norm(axis), "given"
         self.origin = _vec3(origin, "pointing origin")
 
+    def bind(self, skeleton):
+        if self.axis is not None:
+            return self
+        axis, source = skeleton.bone_axis(self.effector)
+        bound = PointingConstraint(self.effector, axis, self.origin, self.priority, self.normalization)
+        bound.axis_source = source
+        return bound
+
     def local_vectors(self):
+        if self.axis is None:
+            raise SolverError(
+                f"pointing constraint on '{self.effector}' has no axis yet: give axis= or let "
+                f"InverseBlender take the bone's direction from the rig")
         return [(self.origin, _POINT), (self.axis, _DIRECTION)]
 
     def residual(self, vectors, target):
         return vectors[..., 1, :] - _unit(target - vectors[..., 0, :])
+
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        return (position + quat.rotate(rotation, self.origin)
+                + float(point_distance) * quat.rotate(rotation, self.axis))
 
     def features(self, vectors):
         return vectors[..., 1, :]
@@ -178,6 +217,9 @@ class PlanarConstraint(Constraint):
 
     def residual(self, vectors, target):
         return vectors[..., 0, :2] - target[..., :2]
+
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        return position + quat.rotate(rotation, self.offset)
 
     def features(self, vectors):
         return vectors[..., 0, :2]
@@ -216,6 +258,10 @@ class HeightRangeConstraint(Constraint):
         above = np.maximum(z - (base + self.high), 0.0)
         below = np.minimum(z - (base + self.low), 0.0)
         return (above + below)[..., None]
+
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        point = position + quat.rotate(rotation, self.offset)
+        return point - np.array([0.0, 0.0, 0.5 * (self.low + self.high)])
 
     def features(self, vectors):
         return vectors[..., 0, 2:2]
@@ -268,6 +314,9 @@ class RotationConstraint(Constraint):
             return _rotation_columns(q)  # (..., 3, 3): world x, y, z axes
         return quat.rotate(q, self.axis)[..., None, :]
 
+    def target_met_by(self, position, rotation, point_distance=1.0):
+        return np.asarray(rotation, dtype=float)
+
     def check_target(self, target):
         target = super().check_target(target)
         if np.any(np.linalg.norm(target, axis=-1) < 1e-9):
@@ -296,10 +345,13 @@ class ConstraintSet:
     """Several constraints combined as eq. 3, with the bookkeeping the optimizer needs.
 
     Targets of all constraints travel as one flat vector (..., target_size) -- the
-    constraints' own targets concatenated in order; residuals likewise.
+    constraints' own targets concatenated in order; residuals likewise. With `skeleton`,
+    each constraint is bound to it first (`Constraint.bind`: a pointing axis from the rig).
     """
 
-    def __init__(self, constraints):
+    def __init__(self, constraints, skeleton=None):
+        if isinstance(constraints, ConstraintSet):
+            constraints = constraints.constraints
         if isinstance(constraints, Constraint):
             constraints = [constraints]
         self.constraints = tuple(constraints)
@@ -308,6 +360,9 @@ class ConstraintSet:
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise SolverError(f"{c!r} is not a solver constraint")
+        if skeleton is not None:
+            # What a constraint takes from the rig (a pointing axis) is filled in here.
+            self.constraints = tuple(c.bind(skeleton) for c in self.constraints)
         self.effectors = []
         vectors, slots = {}, []
         for c in self.constraints:

@@ -11,19 +11,31 @@ A solve: the k examples nearest the target in constraint (feature) space; Gaussi
 weights over them as the start (a warm start is used instead when it is better); then the
 optimizer (default Levenberg-Marquardt, see `optimize`). Monotone optimizers and a final
 comparison make sure a solve never ends worse than its RBF start; a target the cluster
-cannot reach within the tolerance comes back with `reached = False` and its residual.
+cannot reach within the tolerance comes back with `reached = False`, its residual, and a
+hint (`outside_cover`, `cover_distance`, `y_up_suspected`, `hint`: see `cover`).
+
+Space: targets and results are in the cluster's armature space (Z up), which with a common
+start is example 0's (see `blend.Cluster`). Frames are Blender frame numbers (see `clip`).
+Results to poses: `world_pose(result, frame=None)` gives every joint's armature-space
+transform (a `WorldPose`), `example_poses()` each example's at its param frame,
+`pose_errors(pose, target)` the constraint errors of any pose (e.g. Blender's evaluated
+one). Sweeps: `solve_batch(..., exclude=)` keeps examples out per target (leave-one-out,
+with `example_targets()`), `subset(indices)` is the blender of a cluster variant, built
+from what this one prepared.
 """
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import quat
 from .blend import Cluster
 from .constraints import ConstraintSet
+from .cover import Cover, CoverHint
 from .errors import SolverError
 from .optimize import get_optimizer, levenberg_marquardt
+from .pose import WorldPose
 from .rbf import project_weights, rbf_weights
 
 # Coefficients of the rotation matrix (row-major, 9) in the 16 products q_a q_b of an
@@ -61,6 +73,19 @@ class ChainBlend:
     (N, 4), and its offset in the previous segment's frame. The world vectors of a blend
     then cost one small matrix product per segment.
     """
+
+    def subset(self, rows):
+        """The same chains for some of the examples (rows (n,)): their per-example data only.
+
+        Joints folded as constant stay folded (constant over all examples is constant over
+        any subset), so the subset's blends are the same floats a rebuild would give, up to
+        rounding.
+        """
+        out = object.__new__(ChainBlend)
+        out.__dict__.update(self.__dict__)
+        out.root_positions = self.root_positions[rows]
+        out.local_flat = self.local_flat[rows]
+        return out
 
     def __init__(self, cluster, constraint_set):
         sk = cluster.skeleton
@@ -187,6 +212,14 @@ class SolveResult:
     eq. 3; reached: every error within the tolerance (False = the cluster cannot reach the
     target: this is the closest blend found, never worse than `rbf_weights`);
     iterations, evaluations (blended poses), time_s, method.
+
+    Hints, worked out when first read (so solving never pays for them); all zero / False /
+    "" when reached: cover_distances (n_constraints,) how far the target lies outside the
+    examples' cover per constraint, in its units (see `cover`; `cover_distance` the
+    largest); outside_cover: beyond the examples' spacing, i.e. the cluster does not cover
+    the target (record an example there), as opposed to a target inside the cover that the
+    solve missed; y_up_suspected: read as a Y-up point the target would be covered (wrong
+    space); hint: all that as one sentence for the user.
     """
 
     weights: np.ndarray
@@ -200,6 +233,37 @@ class SolveResult:
     evaluations: int
     time_s: float
     method: str
+    cover_hint: CoverHint = field(default=None, repr=False, compare=False)
+
+    def _hint(self, i):
+        if self.cover_hint is None:
+            return (False, np.zeros(len(self.errors)), False, "")[i]
+        return self.cover_hint.value[i]
+
+    @property
+    def outside_cover(self):
+        """True: the examples do not cover the target (not reached, beyond their spacing)."""
+        return bool(self._hint(0))
+
+    @property
+    def cover_distances(self):
+        """(n_constraints,) distance to the examples' cover per constraint (0 when reached)."""
+        return self._hint(1)
+
+    @property
+    def cover_distance(self):
+        """The largest of `cover_distances` (0 when reached)."""
+        return float(np.max(self.cover_distances))
+
+    @property
+    def y_up_suspected(self):
+        """True: read as a Y-up point, the target would be inside the cover."""
+        return bool(self._hint(2))
+
+    @property
+    def hint(self):
+        """One sentence for the user when not reached ("" when reached)."""
+        return self._hint(3)
 
     @property
     def unreachable(self):
@@ -229,6 +293,35 @@ class BatchResult:
     evaluations: np.ndarray
     time_s: float
     method: str
+    cover_hints: tuple = field(default=(), repr=False, compare=False)  # (T,) CoverHint
+
+    def _hints(self, i):
+        return [h.value[i] for h in self.cover_hints]
+
+    @property
+    def outside_cover(self):
+        """(T,) bool, see SolveResult (worked out when first read, as there)."""
+        return np.array(self._hints(0), dtype=bool)
+
+    @property
+    def cover_distances(self):
+        """(T, n_constraints)."""
+        return np.array(self._hints(1)).reshape(len(self), -1)
+
+    @property
+    def cover_distance(self):
+        """(T,) the largest cover distance per target (0 when reached)."""
+        return np.max(self.cover_distances, axis=-1)
+
+    @property
+    def y_up_suspected(self):
+        """(T,) bool."""
+        return np.array(self._hints(2), dtype=bool)
+
+    @property
+    def hints(self):
+        """(T,) str."""
+        return tuple(self._hints(3))
 
     def __len__(self):
         return len(self.weights)
@@ -237,7 +330,7 @@ class BatchResult:
         return SolveResult(self.weights[i], self.indices[i], self.errors[i], float(self.objective[i]),
                            bool(self.reached[i]), self.rbf_weights[i], self.rbf_errors[i],
                            int(self.iterations[i]), int(self.evaluations[i]), self.time_s / len(self),
-                           self.method)
+                           self.method, self.cover_hints[i])
 
 
 def _positive(name, value):
@@ -279,6 +372,14 @@ class InverseBlender:
     nearest-neighbour spacing, see `rbf`). tolerance: per-constraint error (m / rad) at
     which a solve stops and counts as reached. restart: when LM stalls above tolerance,
     restart it from the best single example and keep the better.
+
+    Constraints are bound to the cluster's rig here (a PointingConstraint without an axis
+    takes its bone's direction, see there); `constraints` is the bound ConstraintSet.
+    `example_world` {effector: (N, n_e, 3)}: each example's constraint vectors at its param
+    frame, in armature space -- per effector, the world positions of its constraints'
+    points and the world directions of their axes, in constraint order (position: [point];
+    pointing: [ray origin, axis]; rotation: its 3 axes or 1); `example_poses()` gives whole
+    poses.
     """
 
     def __init__(self, cluster, constraints, k=None, method="lm", sigma=None, tolerance=1e-4,
@@ -286,7 +387,7 @@ class InverseBlender:
         if not isinstance(cluster, Cluster):
             cluster = Cluster(cluster)
         self.cluster = cluster
-        self.constraints = constraints if isinstance(constraints, ConstraintSet) else ConstraintSet(constraints)
+        self.constraints = ConstraintSet(constraints, cluster.skeleton)
         n = cluster.n_examples
         if k is None:
             k = min(8, n)
@@ -306,9 +407,13 @@ class InverseBlender:
         self.max_iterations = _count("max_iterations", max_iterations)
         self.restart = bool(restart)
         self.chain_blend = ChainBlend(cluster, self.constraints)
+        self._prepare_examples()
+
+    def _prepare_examples(self):
+        """Everything per example: world vectors, normalisations, features, the cover."""
         # Each example alone, once: its world vectors give features and normalisations.
         cb = self.chain_blend
-        eye = np.eye(n)
+        eye = np.eye(self.cluster.n_examples)
         self.example_world = {e: v for e, v in cb.world(cb.local_flat, cb.root_positions, eye).items()}
         self.normalizations = self.constraints.normalizations(self.example_world)
         self.priorities = np.array([c.priority for c in self.constraints.constraints])
@@ -318,6 +423,28 @@ class InverseBlender:
         self.example_features = self.constraints.features(self.example_world) * self.feature_weights
         # |sqrt(c n) r|^2 at the tolerance, per constraint: the single-constraint stop test.
         self.residual_limits = (self.tolerance * self.scales) ** 2
+        self.cover = Cover(self.constraints, self.example_world)
+
+    def subset(self, indices, k=None, name=None):
+        """An InverseBlender of some of the cluster's examples, from what this one prepared.
+
+        indices: example indices (cluster order); k: default min(this k, len(indices)).
+        The per-example data are selected, not recomputed; the normalisations, features and
+        cover are the subset's own (as a rebuild would make them). Same constraints,
+        optimizer, sigma and tolerance. For coverage maps per cluster variant.
+        """
+        cluster = self.cluster.subset(indices, name)
+        n = cluster.n_examples
+        k = min(self.k, n) if k is None else _count("k", k, minimum=1)
+        if k > n:
+            raise SolverError(f"k = {k} is larger than the subset ({n} examples)")
+        out = object.__new__(InverseBlender)
+        out.__dict__.update(self.__dict__)
+        out.cluster = cluster
+        out.k = k
+        out.chain_blend = self.chain_blend.subset(self.cluster._indices(indices))
+        out._prepare_examples()
+        return out
 
     # -- steps of a solve ------------------------------------------------------------
 
@@ -331,10 +458,40 @@ class InverseBlender:
             raise SolverError(f"solve_batch takes targets of shape (n, {self.constraints.target_size}), got {targets.shape}")
         return targets
 
-    def nearest(self, targets):
-        """Indices (T, k) of the k examples nearest each target in feature space, nearest first."""
+    def _exclusion(self, exclude, n_targets):
+        """`exclude` as a (T, N) bool mask, or None; SolverError when it leaves fewer than k."""
+        if exclude is None:
+            return None
+        n = self.cluster.n_examples
+        mask = np.zeros((n_targets, n), dtype=bool)
+        if isinstance(exclude, np.ndarray) and exclude.dtype == bool:
+            if exclude.shape != (n_targets, n):
+                raise SolverError(f"exclude mask must have shape ({n_targets}, {n}), got {exclude.shape}")
+            mask[:] = exclude
+        else:
+            if len(exclude) != n_targets:
+                raise SolverError(f"exclude has {len(exclude)} entries for {n_targets} targets")
+            for t, entry in enumerate(exclude):
+                if entry is None:
+                    continue
+                idx = np.atleast_1d(np.asarray(entry, dtype=np.int64))
+                if np.any(idx < 0) or np.any(idx >= n):
+                    raise SolverError(f"exclude: example indices must lie in 0..{n - 1}, got {idx.tolist()}")
+                mask[t, idx] = True
+        left = n - int(mask.sum(axis=1).max(initial=0))
+        if left < self.k:
+            raise SolverError(f"exclude leaves {left} examples for a target, fewer than k = {self.k}")
+        return mask
+
+    def nearest(self, targets, exclude=None):
+        """Indices (T, k) of the k examples nearest each target in feature space, nearest first.
+
+        exclude: optional (T, N) bool mask of examples a target may not use.
+        """
         tf = self.constraints.target_features(targets, self.example_world) * self.feature_weights
         d2 = np.sum((tf[:, None, :] - self.example_features[None]) ** 2, axis=-1)
+        if exclude is not None:
+            d2 = np.where(exclude, np.inf, d2)
         # Clusters are small (tens of examples): a full stable sort is cheapest and deterministic.
         return np.argsort(d2, axis=1, kind="stable")[:, :self.k], tf
 
@@ -357,34 +514,40 @@ class InverseBlender:
 
     # -- solving ---------------------------------------------------------------------
 
-    def solve(self, target, warm_start=None, method=None):
+    def solve(self, target, warm_start=None, method=None, exclude=None):
         """Solve one target: the flat target vector (or one target per constraint).
 
         warm_start: a previous SolveResult (or (indices, weights)); used as the start when it
         is better than the RBF start on this target (interactive re-solving).
+        exclude: example indices (cluster order) this solve may not use.
         """
         t0 = time.perf_counter()
         targets = self._targets(target, batch=False)
-        batch = self._solve(targets, None if warm_start is None else [warm_start], method)
+        mask = None if exclude is None else self._exclusion([exclude], 1)
+        batch = self._solve(targets, None if warm_start is None else [warm_start], method, mask)
         batch.time_s = time.perf_counter() - t0
         return batch.result(0)
 
-    def solve_batch(self, targets, warm_starts=None, method=None):
+    def solve_batch(self, targets, warm_starts=None, method=None, exclude=None):
         """Solve many targets (n, target_size) at once, vectorised across targets.
 
         warm_starts: None or a sequence (one per target, entries may be None).
+        exclude: None, or per target the example(s) it may not use -- a sequence of an index,
+        a list of indices or None per target, or a (n, N) bool mask. A leave-one-out sweep:
+        `solve_batch(example_targets(), exclude=range(N))`.
         """
         t0 = time.perf_counter()
         targets = self._targets(targets, batch=True)
         if warm_starts is not None and len(warm_starts) != len(targets):
             raise SolverError(f"{len(warm_starts)} warm starts for {len(targets)} targets")
-        batch = self._solve(targets, warm_starts, method)
+        mask = self._exclusion(exclude, len(targets))
+        batch = self._solve(targets, warm_starts, method, mask)
         batch.time_s = time.perf_counter() - t0
         return batch
 
-    def _solve(self, targets, warm_starts, method):
+    def _solve(self, targets, warm_starts, method, exclude=None):
         method = self.method if method is None else method
-        indices, tf = self.nearest(targets)
+        indices, tf = self.nearest(targets, exclude)
         rbf_w = self._rbf_start(indices, tf)
         problem = _Problem(self, indices, targets)
         n_targets, k = indices.shape
@@ -429,8 +592,10 @@ class InverseBlender:
         errors = problem.errors(outcome_r)
         objective = np.sum(outcome_r ** 2, axis=-1)
         reached = np.all(errors <= self.tolerance, axis=-1)
+        hints = tuple(CoverHint(self.cover, targets[t], errors[t], reached[t], self.tolerance)
+                      for t in range(n_targets))
         return BatchResult(outcome_w, indices, errors, objective, reached, rbf_w, rbf_err,
-                           iterations, evaluations, 0.0, method)
+                           iterations, evaluations, 0.0, method, hints)
 
     def _restart(self, problem, w, r, iterations, evaluations):
         """Rerun LM for the targets it left above tolerance, from other starts.
@@ -484,9 +649,65 @@ class InverseBlender:
         """Local rotations (J, 4) and root translation (3,) of a result at the param frame."""
         return self.cluster.blend_param_pose(result.indices, result.weights)
 
-    def blend_motion(self, result, fps=None, name="blend"):
-        """The whole time-aligned motion of a result, as a MotionClip (for baking)."""
-        return self.cluster.blend_motion(result.indices, result.weights, fps, name)
+    def blend_motion(self, result, fps=None, name="blend", frame_start=1):
+        """The whole time-aligned motion of a result, as a MotionClip (for baking).
+
+        Its first sample is Blender frame `frame_start`; `param_frame` is the frame number
+        of its parameterization frame (`param_index` the row).
+        """
+        return self.cluster.blend_motion(result.indices, result.weights, fps, name, frame_start)
+
+    # -- results to armature-space poses ---------------------------------------------
+
+    def world_pose(self, result, frame=None, frame_start=1):
+        """Armature-space joint transforms of a result (a SolveResult, or (indices, weights)).
+
+        frame None: at the parameterization frame, a WorldPose (J, ...). Else the blended
+        motion (`blend_motion(result, frame_start=frame_start)`) at Blender frame number(s)
+        `frame` (a number or an array, leading axes follow). E.g.
+        `world_pose(result).point("hand.R", offset)` is where a position constraint's point is.
+        """
+        indices, weights = (result.indices, result.weights) if hasattr(result, "weights") else result
+        if frame is None:
+            return self.cluster.blend_world(indices, weights)
+        return self.cluster.blend_motion(indices, weights, frame_start=frame_start).world(frame)
+
+    def example_poses(self):
+        """Every example at its parameterization frame: a WorldPose (N, J, ...), cluster order."""
+        return self.cluster.example_poses()
+
+    def effector_vectors(self, pose):
+        """{effector: (..., n_e, 3)} constraint vectors (as `example_world`) of a WorldPose."""
+        out = {}
+        for effector in self.constraints.effectors:
+            local = self.constraints.local_vectors[effector]
+            is_point = self.constraints.is_point[effector]
+            rotation = pose.rotation(effector)[..., None, :]
+            out[effector] = (quat.rotate(rotation, local)
+                             + is_point[:, None] * pose.position(effector)[..., None, :])
+        return out
+
+    def pose_errors(self, pose, target):
+        """Unweighted error per constraint (..., n_constraints) of a WorldPose against a target.
+
+        The pose can come from anywhere with this skeleton -- `world_pose`, or Blender's
+        evaluated armature (`WorldPose(skeleton, positions, rotations)` of PoseBone.matrix).
+        """
+        target = self.constraints.pack_targets(target)
+        residuals = self.constraints.residuals(self.effector_vectors(pose), target, self.scales)
+        return self.constraints.errors_from_residuals(residuals, self.scales)
+
+    def example_targets(self, point_distance=1.0):
+        """(N, target_size): per example, the target it meets exactly at its param frame.
+
+        Position / planar: its point; pointing: `point_distance` along its ray; height
+        range: its height mid-range; rotation: its effector's orientation. With
+        `solve_batch(..., exclude=range(N))`, a leave-one-out sweep.
+        """
+        pose = self.example_poses()
+        parts = [c.target_met_by(pose.position(c.effector), pose.rotation(c.effector), point_distance)
+                 for c in self.constraints.constraints]
+        return np.concatenate(parts, axis=-1)
 
 
 class _SubProblem:

@@ -12,7 +12,8 @@ the k chosen examples with normalised weights w / sum(w). They all take a `probl
 
 and start weights (T, k) on the simplex (w >= 0, sum w = 1). They return an
 `OptimizeOutcome` with the final weights, residuals, iterations and objective evaluations
-(each counts one blended pose). The blend is invariant to the scale of w, so searching the
+(each counts one blended pose); the per-target searches stop early when stalled (see
+SEARCH_STALL). The blend is invariant to the scale of w, so searching the
 simplex is the same problem as the paper's w in [0, 1]^k, minus a flat direction.
 
 `levenberg_marquardt` is the default: vectorised over targets, one batched evaluation of
@@ -27,6 +28,7 @@ per target: `nelder_mead` (scipy, the paper's choice), `hill_climbing` (steepest
 +-0.01 steps per weight, renormalised to sum one, at most 80 sweeps).
 """
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +42,17 @@ FD_STEP = 1e-6
 # an unreachable target's closest blend, known to within a few parts per million.
 STATIONARY = 1e-6
 STALL = 1e-4
+ZERO_WEIGHT = 1e-12  # a weight below this (of a blend summing to one) is zero
+# The per-target searches (Nelder-Mead, gradient descent) stop when stalled: when their best
+# objective has fallen by less than SEARCH_STALL of itself over the latest half of the run,
+# but at least SEARCH_WINDOW and at most SEARCH_WINDOW_MAX times (k + 1) evaluations --
+# relative to the error at hand, so an unreachable target's closest blend costs a small
+# multiple of what LM spends on it, not the whole budget chasing digits nobody uses. Half
+# the run rather than a fixed window: Nelder-Mead crosses plateaus of a few hundred
+# evaluations on its way to a reachable target.
+SEARCH_STALL = 1e-2
+SEARCH_WINDOW = 10
+SEARCH_WINDOW_MAX = 40
 
 
 @dataclass
@@ -138,7 +151,7 @@ def levenberg_marquardt(problem, start, max_iterations=40, step=FD_STEP, damping
             d = np.where(fallback[:, None], _cut_at_zero(wa, first), d)
             predicted = -2.0 * np.sum(grad * d, axis=-1) - np.einsum("tk,tkl,tl->t", d, hess, d)
         stationary = predicted <= STATIONARY * fa + 1e-300
-        trial = np.maximum(wa + d, 0.0)
+        trial = _snap(wa + d)
         trial /= trial.sum(axis=-1, keepdims=True)
         if np.all(stationary):
             running[rows] = False
@@ -159,6 +172,16 @@ def levenberg_marquardt(problem, start, max_iterations=40, step=FD_STEP, damping
     out = OptimizeOutcome(w, r, iterations, evaluations)
     out.start_residuals = start_r
     return out
+
+
+def _snap(w):
+    """Trial weights (..., k) clipped at zero, dust below ZERO_WEIGHT counted as zero.
+
+    A pinned weight's step is d = -w, so w + d is zero only up to rounding; left as 1e-17
+    it would count as free in the next active set, and whether it does would depend on
+    the rounding of the path (one target or a batch) rather than on the problem.
+    """
+    return np.where(w > ZERO_WEIGHT, w, 0.0)
 
 
 def _cut_at_zero(w, d):
@@ -244,7 +267,7 @@ def _levenberg_marquardt_one(problem, w, max_iterations, step, damping):
             predicted = -2.0 * float(grad @ d) - float(d @ hess @ d)
         if predicted <= STATIONARY * f + 1e-300:
             break  # stationary: the closest blend of an unreachable target
-        trial = np.maximum(w + d, 0.0)
+        trial = _snap(w + d)
         trial /= trial.sum()
         rt, jtt = evaluate(trial)
         evaluations += k + 1
@@ -271,16 +294,29 @@ class _Satisfied(Exception):
     """Raised inside an objective to stop a scipy optimizer the moment the tolerance is met."""
 
 
-class _Scalar:
-    """The scalar objective of one target, counting evaluations and keeping the best point."""
+class _Stalled(Exception):
+    """Raised inside an objective when the search has stopped making relative progress."""
 
-    def __init__(self, problem, row):
+
+class _Scalar:
+    """The scalar objective of one target, counting evaluations and keeping the best point.
+
+    stall_window: None, or (fewest, most) evaluations: a search whose best objective has not
+    fallen by `stall` of itself over the latest half of its evaluations, clipped to that
+    range, raises _Stalled.
+    """
+
+    def __init__(self, problem, row, stall_window=None, stall=SEARCH_STALL):
         self.problem = problem
         self.rows = np.array([row])
         self.evaluations = 0
         self.best_w = None
         self.best_r = None
         self.best_f = np.inf
+        self.stall_window = stall_window
+        self.stall = stall
+        self.history_at = []       # evaluation counts at which the best objective fell ...
+        self.history_f = []        # ... and the best objective from then on
 
     def batch(self, weights):
         """Residuals (B, m) and objectives (B,) of weight rows (B, k) (normalised here)."""
@@ -293,7 +329,21 @@ class _Scalar:
         i = int(np.argmin(f))
         if f[i] < self.best_f:
             self.best_f, self.best_w, self.best_r = float(f[i]), weights[i].copy(), r[i].copy()
+            if self.stall_window is not None:
+                self.history_at.append(self.evaluations)
+                self.history_f.append(self.best_f)
+        if self.stall_window is not None and self._stalled():
+            raise _Stalled
         return r, f, weights
+
+    def _stalled(self):
+        fewest, most = self.stall_window
+        since = self.evaluations - min(max(fewest, self.evaluations // 2), most)
+        if since <= 0:
+            return False
+        # The best objective as it stood `since` evaluations in.
+        then = self.history_f[max(bisect.bisect_right(self.history_at, since) - 1, 0)]
+        return self.best_f > then * (1.0 - self.stall)
 
     def __call__(self, w):
         _, f, _ = self.batch(np.asarray(w)[None])
@@ -302,7 +352,7 @@ class _Scalar:
         return float(f[0])
 
 
-def _per_target(problem, start, run):
+def _per_target(problem, start, run, stall_window=None):
     start = np.asarray(start, dtype=float)
     n, k = start.shape
     weights = np.empty((n, k))
@@ -310,13 +360,14 @@ def _per_target(problem, start, run):
     iterations = np.zeros(n, dtype=np.int64)
     evaluations = np.zeros(n, dtype=np.int64)
     for t in range(n):
-        obj = _Scalar(problem, t)
+        obj = _Scalar(problem, t, None if stall_window is None else
+                      (stall_window * (k + 1), max(stall_window, SEARCH_WINDOW_MAX) * (k + 1)))
         obj.batch(start[t][None])
         it = 0
         if not problem.satisfied(obj.best_r):
             try:
                 it = run(obj, start[t].copy())
-            except _Satisfied:
+            except (_Satisfied, _Stalled):
                 it = getattr(obj, "iterations", 0)
         weights[t] = obj.best_w
         if residuals is None:
@@ -327,8 +378,13 @@ def _per_target(problem, start, run):
     return OptimizeOutcome(weights, residuals, iterations, evaluations)
 
 
-def nelder_mead(problem, start, max_evaluations=None, xatol=1e-7, fatol=1e-16):
-    """scipy's Nelder-Mead on w in [0, 1]^k (the paper's formulation), from `start`."""
+def nelder_mead(problem, start, max_evaluations=None, stall_window=SEARCH_WINDOW):
+    """scipy's Nelder-Mead on w in [0, 1]^k (the paper's formulation), from `start`.
+
+    Stops at the tolerance, when stalled (see SEARCH_STALL; stall_window None: never), or
+    after max_evaluations (default 400 k). scipy's own absolute tests are off: on this
+    objective they do not fire before the budget.
+    """
     try:
         from scipy.optimize import minimize
     except ImportError:
@@ -348,10 +404,10 @@ def nelder_mead(problem, start, max_evaluations=None, xatol=1e-7, fatol=1e-16):
             obj.iterations = getattr(obj, "iterations", 0) + 1
 
         res = minimize(counting, w0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * k, callback=callback,
-                       options={"maxfev": limit, "xatol": xatol, "fatol": fatol, "adaptive": k > 4})
+                       options={"maxfev": limit, "xatol": 1e-12, "fatol": 0.0, "adaptive": k > 4})
         return int(res.nit)
 
-    return _per_target(problem, start, run)
+    return _per_target(problem, start, run, stall_window)
 
 
 def hill_climbing(problem, start, initial_step=0.1, min_step=1e-7, max_iterations=400):
@@ -390,8 +446,11 @@ def _project_simplex(v):
     return np.maximum(v - theta, 0.0)
 
 
-def gradient_descent(problem, start, max_iterations=400, step=FD_STEP):
-    """Projected gradient descent on the simplex, forward-difference gradient, Armijo steps."""
+def gradient_descent(problem, start, max_iterations=400, step=FD_STEP, stall_window=SEARCH_WINDOW):
+    """Projected gradient descent on the simplex, forward-difference gradient, Armijo steps.
+
+    Stops at the tolerance, when stalled (see SEARCH_STALL), or after max_iterations.
+    """
 
     def run(obj, w):
         k = len(w)
@@ -421,7 +480,7 @@ def gradient_descent(problem, start, max_iterations=400, step=FD_STEP):
                 break
         return it
 
-    return _per_target(problem, start, run)
+    return _per_target(problem, start, run, stall_window)
 
 
 def coordinate_search(problem, start, delta=0.01, max_sweeps=80):

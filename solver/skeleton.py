@@ -24,13 +24,16 @@ class Skeleton:
     """Joint hierarchy with rest offsets, topologically ordered (a parent before its children).
 
     `rest_translations[i]` / `rest_rotations[i]` place joint i's rest frame in its parent's
-    rest frame (for a root joint: in armature space).
+    rest frame (for a root joint: in armature space). `tips` (optional, joint name -> point
+    in that joint's rest frame): where a bone ends when the file says so -- a BVH End Site,
+    a Blender bone's tail; `bone_axis` uses it.
     """
 
     names: tuple
     parents: np.ndarray
     rest_translations: np.ndarray
     rest_rotations: np.ndarray
+    tips: dict = None
     _index: dict = field(init=False, repr=False, compare=False)
     _chains: dict = field(init=False, repr=False, compare=False)
     _levels: tuple = field(init=False, repr=False, compare=False)
@@ -62,6 +65,15 @@ class Skeleton:
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "rest_translations", t)
         object.__setattr__(self, "rest_rotations", r)
+        tips = {}
+        for joint, tip in (self.tips or {}).items():
+            if joint not in names:
+                raise SolverError(f"tip given for joint '{joint}', which is not in the skeleton")
+            tip = np.asarray(tip, dtype=float)
+            if tip.shape != (3,) or not np.all(np.isfinite(tip)):
+                raise SolverError(f"tip of joint '{joint}' must be three finite numbers")
+            tips[str(joint)] = tip
+        object.__setattr__(self, "tips", tips)
         object.__setattr__(self, "_index", {name: i for i, name in enumerate(names)})
         object.__setattr__(self, "_chains", {})
         # Joints grouped by depth, so full FK runs one vectorised step per level of the
@@ -77,8 +89,11 @@ class Skeleton:
     # -- construction ---------------------------------------------------------------
 
     @classmethod
-    def from_rest_matrices(cls, names, parents, rest_matrices):
-        """Build from armature-space rest matrices (J, 4, 4), e.g. Blender `Bone.matrix_local`."""
+    def from_rest_matrices(cls, names, parents, rest_matrices, tips=None):
+        """Build from armature-space rest matrices (J, 4, 4), e.g. Blender `Bone.matrix_local`.
+
+        tips: optional {joint name: tip in its frame}, e.g. (0, Bone.length, 0).
+        """
         m = np.asarray(rest_matrices, dtype=float)
         parents = np.asarray(parents, dtype=np.int64)
         rel = m.copy()
@@ -86,7 +101,7 @@ class Skeleton:
         if np.any(has_parent):
             pm = m[parents[has_parent]]
             rel[has_parent] = np.linalg.inv(pm) @ m[has_parent]
-        return cls(names, parents, rel[:, :3, 3], quat.from_matrix(rel[:, :3, :3]))
+        return cls(names, parents, rel[:, :3, 3], quat.from_matrix(rel[:, :3, :3]), tips)
 
     # -- lookup ----------------------------------------------------------------------
 
@@ -127,6 +142,44 @@ class Skeleton:
             and np.allclose(self.rest_translations, other.rest_translations, atol=atol)
             and np.allclose(np.abs(np.sum(self.rest_rotations * other.rest_rotations, axis=-1)), 1.0, atol=atol)
         )
+
+    @property
+    def has_bone_frames(self):
+        """True when rest rotations orient the bones (Blender: each bone along its local +Y).
+
+        False for rigs whose rest frames are all parallel to the root's (BVH): there a
+        bone's direction is only in its offsets -- toward its child or End Site.
+        """
+        relative = self.rest_rotations[self.parents >= 0]
+        return bool(np.any(np.abs(relative[:, 0]) < 1.0 - 1e-9))
+
+    def bone_axis(self, joint):
+        """The direction joint's bone points along, in its own frame: (unit (3,), source).
+
+        In order: its tip when known (BVH End Site, Blender tail) -> "tip"; on a rig with
+        bone frames, local +Y, Blender's convention -> "+Y"; else toward its child's head
+        -> "child '<name>'" (several children: their mean offset -> "children"); a leaf
+        without a tip continues its parent's bone -> "parent".
+        """
+        j = self.index(joint)
+        name = self.names[j]
+        children = np.flatnonzero(self.parents == j)
+        if name in self.tips:
+            vector, source = self.tips[name], "tip"
+        elif self.has_bone_frames or (len(children) == 0 and self.parents[j] < 0):
+            vector, source = np.array([0.0, 1.0, 0.0]), "+Y"
+        elif len(children) == 1:
+            vector, source = self.rest_translations[children[0]], f"child '{self.names[children[0]]}'"
+        elif len(children) > 1:
+            vector, source = self.rest_translations[children].mean(axis=0), "children"
+        else:
+            vector, source = quat.rotate(quat.conjugate(self.rest_rotations[j]), self.rest_translations[j]), "parent"
+        length = float(np.linalg.norm(vector))
+        if length < 1e-9:
+            raise SolverError(
+                f"joint '{name}' has no bone direction (its {source} offset has zero length); "
+                f"give the axis explicitly")
+        return np.asarray(vector, dtype=float) / length, source
 
     @property
     def rest_matrices(self):
@@ -271,4 +324,7 @@ def skeleton_from_bone_table(names, parents, heads, tails, rolls):
         if np.linalg.norm(t - h) < 1e-9:
             raise SolverError(f"bone '{name}' has zero length (head and tail both at {_plain(h)})")
         mats.append(bone_rest_matrix(h, t, r))
-    return Skeleton.from_rest_matrices(names, parents, np.array(mats))
+    # Each bone's tail, in its own frame: along +Y by its length (Blender's bone frame).
+    tips = {n: (0.0, float(np.linalg.norm(np.asarray(t, float) - np.asarray(h, float))), 0.0)
+            for n, h, t in zip(names, heads, tails)}
+    return Skeleton.from_rest_matrices(names, parents, np.array(mats), tips)

@@ -23,14 +23,18 @@ INDEX_TIP = "RightHandIndex3"
 
 
 @pytest.fixture(scope="module")
-def takes():
-    phases = json.loads((DATA / "phases.json").read_text())
+def phases():
+    return json.loads((DATA / "phases.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def takes(phases):
+    """(motion, emphasis frame): the frame number as annotated, 1-based like Blender's."""
     out = []
     for name in sorted(phases):
         motion = read_bvh(DATA / name)
         assert motion.n_frames == phases[name]["frames"]
-        emphasis = phases[name]["phases"]["emphasis"]["frame"] - 1  # 1-based in the file
-        out.append((motion, emphasis))
+        out.append((motion, phases[name]["phases"]["emphasis"]["frame"]))
     return out
 
 
@@ -46,7 +50,8 @@ def world_pose(skeleton, rotations, root):
 
 
 def test_bvh_takes_load_in_blender_units(takes):
-    motion, emphasis = takes[0]
+    motion, frame = takes[0]
+    emphasis = frame - 1  # the row of the file's 1-based frame
     sk = motion.skeleton
     assert sk.names[0] == "Hips"  # the static "reference" root was dropped
     assert np.isclose(motion.fps, 24.0, atol=1e-2)
@@ -67,7 +72,8 @@ def test_alignment_of_real_examples_of_different_timing(takes, cluster):
     assert lead_ins.max() - lead_ins.min() > 0.5  # the takes really differ in timing
     weights = np.linspace(1.0, 2.0, len(clips))
     timeline = aligned_timeline(clips, weights)
-    p = timeline.param_frame
+    p = timeline.param_index
+    # Source frames are the takes' own frame numbers: the annotated emphasis frames.
     assert np.allclose(timeline.sample_frames[:, p], [e for _, e in takes])
     w = weights / weights.sum()
     assert p == round(float(w @ lead_ins) * timeline.fps)
@@ -76,7 +82,7 @@ def test_alignment_of_real_examples_of_different_timing(takes, cluster):
     i, j = int(np.argmin(lead_ins)), int(np.argmax(lead_ins))
     motion = cluster.blend_motion([i, j], [0.5, 0.5])
     pose, root = cluster.blend_param_pose([i, j], [0.5, 0.5])
-    frame = int(motion.param_frame)
+    frame = int(motion.param_index)
     assert quat.angle_between(motion.rotations[frame], pose).max() < 1e-7
     sk = cluster.skeleton
     pos, _ = world_pose(sk, motion.rotations, motion.root_translation)
@@ -110,7 +116,7 @@ def test_pointing_solve_on_real_gestures(takes, cluster):
         # The baked motion points there at its param frame.
         motion = blender.blend_motion(result)
         mpos, mrot = world_pose(sk, motion.rotations, motion.root_translation)
-        f = int(motion.param_frame)
+        f = int(motion.param_index)
         ray = quat.rotate(mrot[f, tip], axis)
         to_target = target - mpos[f, tip]
         assert np.linalg.norm(ray - to_target / np.linalg.norm(to_target)) < 2e-3
@@ -209,3 +215,154 @@ def test_bvh_truncated_inside_the_hierarchy_names_the_file():
         parse_bvh(text, source="small.bvh")
     with pytest.raises(solver.SolverError, match=r"^BVH 'empty.bvh': not a BVH file"):
         parse_bvh("", source="empty.bvh")
+
+
+# -- frames: the annotated frame numbers are the clips' frame numbers ----------------------------
+
+
+def test_annotated_frames_and_seconds_agree_on_the_clips(takes, phases):
+    for (motion, frame), name in zip(takes, sorted(phases)):
+        clip = motion.clip(frame)
+        assert clip.frame_start == 1.0 and clip.trim == (1.0, float(motion.n_frames))
+        assert clip.param_index == frame - 1
+        # phases.json gives seconds too: the same frame, counted from frame 1.
+        seconds = phases[name]["phases"]["emphasis"]["seconds"]
+        assert round(float(clip.frame_at(seconds))) == frame
+    # The last frame is a valid frame number; one past it is not.
+    motion, _ = takes[0]
+    assert motion.clip(motion.n_frames).param_index == motion.n_frames - 1
+    with pytest.raises(solver.SolverError, match="outside its trim range"):
+        motion.clip(motion.n_frames + 1)
+
+
+# -- pointing on a BVH rig: the axis comes from the rig -------------------------------------------
+
+
+AXES_BVH = """HIERARCHY
+ROOT hips
+{
+  OFFSET 0 90 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT arm_l
+    {
+      OFFSET 15 20 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 20 0 5
+      }
+    }
+    JOINT arm_r
+    {
+      OFFSET -15 20 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT hand_r
+      {
+        OFFSET -25 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+      }
+    }
+  }
+}
+MOTION
+Frames: 1
+Frame Time: 0.04
+0 90 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0
+"""
+
+
+def test_bone_axis_on_a_bvh_rig_comes_from_children_and_end_sites():
+    sk = parse_bvh(AXES_BVH, source="axes.bvh").skeleton
+    assert not sk.has_bone_frames
+    expected = {
+        "arm_l": ([20.0, 0.0, 5.0], "tip"),                 # its End Site
+        "arm_r": ([-1.0, 0.0, 0.0], "child 'hand_r'"),      # toward its one child
+        "spine": ([0.0, 1.0, 0.0], "children"),             # the mean of its children's offsets
+        "hand_r": ([-1.0, 0.0, 0.0], "parent"),             # a leaf without End Site: its parent's way
+        "hips": ([0.0, 1.0, 0.0], "child 'spine'"),
+    }
+    for joint, (vector, source) in expected.items():
+        axis, how = sk.bone_axis(joint)
+        assert how == source, joint
+        assert np.allclose(axis, np.array(vector) / np.linalg.norm(vector)), joint
+    # A Blender rig (bone frames along +Y): its bones' +Y, whether or not tails are known.
+    from demoblend_addon import humanoid
+    blender_rig = solver.skeleton_from_bone_table(*humanoid.bone_table())
+    assert blender_rig.has_bone_frames
+    assert blender_rig.bone_axis("index_03.R")[1] == "tip"
+    no_tails = solver.Skeleton.from_rest_matrices(blender_rig.names, blender_rig.parents, blender_rig.rest_matrices)
+    for joint in ("index_03.R", "hand.R", "spine_02"):
+        assert np.allclose(blender_rig.bone_axis(joint)[0], [0.0, 1.0, 0.0])
+        assert no_tails.bone_axis(joint) == (pytest.approx(np.array([0.0, 1.0, 0.0])), "+Y")
+
+
+def test_default_pointing_axis_on_the_real_bvh_rig_is_the_end_site(takes, cluster):
+    sk = cluster.skeleton
+    unbound = solver.PointingConstraint(INDEX_TIP)
+    with pytest.raises(solver.SolverError, match="has no axis yet"):
+        unbound.local_vectors()
+    blender = solver.InverseBlender(cluster, unbound, k=6)
+    bound = blender.constraints.constraints[0]
+    assert bound.axis_source == "tip" and unbound.axis is None
+    assert np.allclose(bound.axis, pointing_axis(takes))
+    # Blender's "+Y" would be far off on this rig: the finger does not lie along Y.
+    assert np.degrees(np.arccos(abs(bound.axis[1]))) > 45.0
+    # ... and a constraint with the default axis reaches targets the finger really points at.
+    rng = np.random.default_rng(0)
+    for pair in ([0, 1], [2, 3], [1, 6]):
+        pose = cluster.blend_world(pair, rng.dirichlet([2.0, 2.0]))
+        target = pose.position(INDEX_TIP) + 2.5 * pose.direction(INDEX_TIP, bound.axis)
+        result = blender.solve(target)
+        assert result.error < 1e-3
+        ray = blender.world_pose(result)
+        to_target = target - ray.position(INDEX_TIP)
+        assert np.linalg.norm(ray.direction(INDEX_TIP, bound.axis) - to_target / np.linalg.norm(to_target)) < 2e-3
+    assert solver.PointingConstraint(INDEX_TIP, axis=(0.0, 1.0, 0.0)).bind(sk).axis_source == "given"
+
+
+# -- common start and leave-one-out on the real takes ----------------------------------------------
+
+
+def test_common_start_undoes_where_and_facing_the_takes_were_recorded(takes):
+    """The takes recorded at other spots and facings (as a mocap library has them): with
+    floor_heading, the leave-one-out sweep is as good as on the takes as recorded; blended
+    as recorded, it is much worse."""
+    from solver.blend import moved_to_start, root_start
+    clips = [m.clip(e) for m, e in takes]
+    scattered = [clips[0]]
+    for i, clip in enumerate(clips[1:], start=1):
+        # The takes recorded around a 2 m circle, each facing out from its centre.
+        position, heading = root_start(clip)
+        angle = 2.0 * np.pi * i / len(clips)
+        goal = position + 2.0 * np.array([np.cos(angle) - 1.0, np.sin(angle), 0.0])
+        moved, _, _ = moved_to_start(clip, position, heading, goal, heading + angle, True)
+        scattered.append(moved)
+    position = solver.PositionConstraint(INDEX_TIP)
+
+    def loo_median(cluster):
+        blender = solver.InverseBlender(cluster, position, k=4)
+        sweep = blender.solve_batch(blender.example_targets(), exclude=range(cluster.n_examples))
+        return float(np.median(sweep.errors))
+
+    reference = loo_median(solver.Cluster(clips, common_start="floor_heading"))
+    normalised = solver.Cluster(scattered, common_start="floor_heading")
+    assert loo_median(normalised) == pytest.approx(reference, rel=1e-6)
+    assert loo_median(solver.Cluster(scattered)) > 3.0 * reference
+    # Every take's first frame now stands where the first take's does, facing its way.
+    starts = [root_start(c) for c in normalised.clips]
+    assert np.allclose([s[0][:2] for s in starts], starts[0][0][:2], atol=1e-9)
+    assert np.allclose([s[1] for s in starts], starts[0][1], atol=1e-9)
+
+
+def test_a_y_up_target_on_the_real_cluster_is_reported_as_such(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint(INDEX_TIP), k=6)
+    inside = blender.example_targets()[[0, 3]].mean(axis=0)
+    x, y, z = inside
+    result = blender.solve([x, z, -y])  # the same point as a Y-up tool writes it
+    assert not result.reached and result.outside_cover and result.y_up_suspected
+    assert result.cover_distance > 0.5
+    assert "Y-up" in result.hint and INDEX_TIP in result.hint

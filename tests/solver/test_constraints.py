@@ -79,7 +79,7 @@ def test_rotation_constraint_full_and_about_one_axis():
 
 def test_constraint_set_stacks_residuals_with_priorities_and_normalisations():
     cs = ConstraintSet([PositionConstraint("hand"), PlanarConstraint("hand", priority=4.0),
-                        PointingConstraint("index")])
+                        PointingConstraint("index", axis=(0.0, 1.0, 0.0))])
     assert cs.target_size == 9 and cs.residual_size == 8
     assert cs.effectors == ["hand", "index"]
     targets = cs.pack_targets([np.zeros(3), np.ones(3), np.full(3, 2.0)])
@@ -125,7 +125,7 @@ def test_constraints_vanish_exactly_at_targets_built_from_the_pose(position, rot
     axis = quat.rotate(q, [0.0, 1.0, 0.0])
     checks = [
         (PositionConstraint("e", offset=offset), point),
-        (PointingConstraint("e", origin=offset), point + distance * axis),
+        (PointingConstraint("e", axis=(0.0, 1.0, 0.0), origin=offset), point + distance * axis),
         (PlanarConstraint("e", offset=offset), point - [0.0, 0.0, distance]),
         (HeightRangeConstraint("e", 0.0, distance, offset=offset), point - [0.0, 0.0, 0.5 * distance]),
         (RotationConstraint("e"), q),
@@ -136,4 +136,4 @@ def test_constraints_vanish_exactly_at_targets_built_from_the_pose(position, rot
     # ... and do not vanish once the target moves off what the constraint controls.
     assert PositionConstraint("e", offset=offset).error(p, m, point + [0.0, 0.0, 0.01]) > 0.0099
     assert PlanarConstraint("e", offset=offset).error(p, m, point + [0.01, 0.0, 0.0]) > 0.0099
-    assert PointingConstraint("e", origin=offset).error(p, m, point - distance * axis) > 1.99
+    assert PointingConstraint("e", axis=(0.0, 1.0, 0.0), origin=offset).error(p, m, point - distance * axis) > 1.99

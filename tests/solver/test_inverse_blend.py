@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 import solver
-from sample_rigs import humanoid
+from demoblend_addon import humanoid
 from solver import quat
 from solver.clip import MotionClip
+from solver.cover import hull_distance
 
 SKELETON = solver.skeleton_from_bone_table(*humanoid.bone_table())
 ARM = ["spine_01", "spine_02", "spine_03", "upper_arm.R", "forearm.R", "hand.R", "index_01.R"]
@@ -27,7 +28,7 @@ def reaching_like_cluster(n, seed=0, n_frames=30):
             rot[:, j] = quat.from_axis_angle(np.broadcast_to(axis, (n_frames, 3)), angle)
         root = np.zeros((n_frames, 3))
         root[:, 1] = 0.02 * i * t[:, 0]
-        clips.append(MotionClip(SKELETON, rot, root, 30.0, n_frames - 1 - (i % 3), None, f"ex{i}"))
+        clips.append(MotionClip(SKELETON, rot, root, 30.0, n_frames - (i % 3), None, f"ex{i}", frame_start=1))
     return solver.Cluster(clips, "synthetic")
 
 
@@ -84,7 +85,7 @@ def test_recovers_known_weights_from_a_target_they_produce():
     translations = np.zeros((motion.n_frames, SKELETON.n_joints, 3))
     translations[:, 0] = motion.root_translation
     pos, _ = SKELETON.fk_effector(motion.rotations, "hand.R", translations)
-    assert np.linalg.norm(pos[int(motion.param_frame)] - target) < 1e-8
+    assert np.linalg.norm(pos[int(motion.param_index)] - target) < 1e-8
 
 
 @pytest.mark.parametrize("method", ["lm", "nelder_mead", "hill_climbing", "gradient_descent", "coordinate_search"])
@@ -186,7 +187,7 @@ def test_bad_input_raises_a_clear_message(cluster):
     names, parents, heads, tails, rolls = humanoid.bone_table()
     other = solver.skeleton_from_bone_table(names, parents, [(h[0], h[1], h[2] * 0.9) for h in heads],
                                             [(t[0], t[1], t[2] * 0.9) for t in tails], rolls)
-    foreign = MotionClip(other, cluster.clips[0].rotations, None, 30.0, 3, name="other rig")
+    foreign = MotionClip(other, cluster.clips[0].rotations, None, 30.0, 3, name="other rig", frame_start=0)
     with pytest.raises(solver.SolverError, match="different skeletons"):
         solver.InverseBlender(list(cluster.clips) + [foreign], position)
     blender = solver.InverseBlender(cluster, position, k=4)
@@ -195,7 +196,7 @@ def test_bad_input_raises_a_clear_message(cluster):
     with pytest.raises(solver.SolverError, match="NaN"):
         blender.solve_batch([[0.0, 0.0, 1.0], [np.inf, 0.0, 0.0]])
     with pytest.raises(solver.SolverError, match="parameterization frame"):
-        MotionClip(SKELETON, cluster.clips[0].rotations, None, 30.0, None, name="unmarked")
+        MotionClip(SKELETON, cluster.clips[0].rotations, None, 30.0, None, name="unmarked", frame_start=0)
     with pytest.raises(solver.SolverError, match="'wrist.R' is not in the skeleton"):
         solver.InverseBlender(cluster, solver.PositionConstraint("wrist.R"))
     with pytest.raises(solver.SolverError, match="unknown optimizer"):
@@ -252,7 +253,7 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError(name)
 sys.meta_path.insert(0, Block())
 import numpy as np, solver
-from sample_rigs import humanoid
+from demoblend_addon import humanoid
 sk = solver.skeleton_from_bone_table(*humanoid.bone_table())
 rng = np.random.default_rng(0)
 clips = []
@@ -260,7 +261,7 @@ for i in range(6):
     rot = np.tile(solver.quat.IDENTITY, (5, sk.n_joints, 1))
     for name in ("upper_arm.R", "forearm.R", "spine_02"):
         rot[:, sk.index(name)] = solver.quat.from_axis_angle(rng.normal(size=3), rng.uniform(0.2, 0.8))
-    clips.append(solver.MotionClip(sk, rot, None, 30.0, 4))
+    clips.append(solver.MotionClip(sk, rot, None, 30.0, 4, frame_start=0))
 blender = solver.InverseBlender(clips, solver.PositionConstraint("hand.R"), k=6)
 pose, root = blender.cluster.blend_param_pose([0, 1, 2], [0.3, 0.3, 0.4])
 target = sk.fk_effector(pose, "hand.R")[0]
@@ -268,6 +269,8 @@ result = blender.solve(target)
 assert result.reached, result
 for method in ("hill_climbing", "gradient_descent", "coordinate_search", "rbf"):
     blender.solve(target, method=method)
+far = blender.solve([3.0, -2.0, 1.0])  # the cover hint is numpy only too
+assert far.outside_cover and far.cover_distance > 1.0, far
 try:
     blender.solve(target, method="nelder_mead")
 except solver.SolverError as exc:
@@ -278,3 +281,178 @@ assert "scipy" not in sys.modules
 """
     root = str(__import__("pathlib").Path(__file__).resolve().parents[2])
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+# -- results as armature-space poses ------------------------------------------------------
+
+
+def test_world_pose_of_a_result_at_its_param_frame_and_any_frame(cluster):
+    offset = (0.0, 0.08, 0.01)
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R", offset=offset), k=10)
+    target = blender.world_pose(([2, 7], [0.4, 0.6])).point("hand.R", offset)  # a blend reaches it
+    result = blender.solve(target)
+    assert result.reached
+    pose = blender.world_pose(result)
+    assert pose.positions.shape == (SKELETON.n_joints, 3) and pose.rotations.shape == (SKELETON.n_joints, 4)
+    assert np.linalg.norm(pose.point("hand.R", offset) - target) <= blender.tolerance
+    # The same as forward kinematics by hand, and as the errors the solve reported.
+    pos, rot = hand_position(cluster, result.indices, result.weights)
+    assert np.allclose(pose.position("hand.R"), pos, atol=1e-12)
+    assert quat.angle_between(pose.rotation("hand.R"), rot) < 1e-9
+    assert np.allclose(blender.pose_errors(pose, target), result.errors, atol=1e-12)
+    # Any frame of the blended motion, by Blender frame number; its param frame is the pose above.
+    motion = blender.blend_motion(result, frame_start=1)
+    at_param = blender.world_pose(result, frame=motion.param_frame)
+    assert np.allclose(at_param.positions, pose.positions, atol=1e-9)
+    frames = blender.world_pose(result, frame=[1, 2, motion.param_frame])
+    assert frames.positions.shape == (3, SKELETON.n_joints, 3)
+    assert np.allclose(frames.positions[0], motion.world(1).positions)
+    assert np.allclose(blender.world_pose((result.indices, result.weights)).positions, pose.positions)
+    # Each example at its param frame: what example_world holds for the constraint's point.
+    examples = blender.example_poses()
+    assert examples.positions.shape == (cluster.n_examples, SKELETON.n_joints, 3)
+    assert np.allclose(examples.point("hand.R", offset), blender.example_world["hand.R"][:, 0], atol=1e-12)
+    assert np.allclose(examples.matrices[..., :3, 3], examples.positions)
+
+
+def test_example_targets_are_met_by_their_examples(cluster):
+    constraints = [solver.PositionConstraint("hand.R", offset=(0.0, 0.05, 0.0)),
+                   solver.PointingConstraint("index_01.R"),
+                   solver.RotationConstraint("hand.R", axis=(1.0, 0.0, 0.0)),
+                   solver.PlanarConstraint("hand.R"), solver.HeightRangeConstraint("hand.R", 0.1, 0.3)]
+    blender = solver.InverseBlender(cluster, constraints, k=6)
+    targets = blender.example_targets(point_distance=2.0)
+    assert targets.shape == (cluster.n_examples, blender.constraints.target_size)
+    errors = blender.pose_errors(blender.example_poses(), targets)
+    assert errors.shape == (cluster.n_examples, 5) and errors.max() < 1e-12
+
+
+# -- hints: targets the examples do not cover -------------------------------------------------
+
+
+def test_hull_distance_is_exact_on_a_known_hull():
+    square = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.5, 0.5, 0.0]])
+    assert hull_distance(square, [0.5, 0.5, 2.0]) == pytest.approx(2.0)
+    assert hull_distance(square, [3.0, 0.5, 0.0]) == pytest.approx(2.0)
+    assert hull_distance(square, [2.0, 2.0, 1.0]) == pytest.approx(np.sqrt(3.0))
+    assert hull_distance(square, [0.3, 0.6, 0.0]) == pytest.approx(0.0, abs=1e-12)
+    from scipy.optimize import nnls
+    rng = np.random.default_rng(9)
+    points = rng.normal(size=(12, 3))
+    for query in rng.normal(size=(20, 3)) * 3.0:
+        # The same as non-negative least squares with the sum-to-one row weighted heavily.
+        heavy = 1e4
+        w, _ = nnls(np.vstack((points.T, np.full(12, heavy))), np.append(query, heavy))
+        assert hull_distance(points, query) == pytest.approx(np.linalg.norm(w @ points - query), abs=1e-6)
+
+
+def test_a_far_target_says_it_is_outside_the_cover_with_the_distance(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    ends = blender.example_world["hand.R"][:, 0]
+    target = ends.mean(axis=0) + np.array([0.0, 0.0, 1.5])
+    result = blender.solve(target)
+    assert not result.reached and result.outside_cover and not result.y_up_suspected
+    # At least the gap to the highest example, at most the distance to the nearest one.
+    assert 1.5 - (ends[:, 2].max() - ends[:, 2].mean()) - 1e-9 <= result.cover_distance
+    assert result.cover_distance <= np.linalg.norm(ends - target, axis=1).min() + 1e-9
+    assert result.cover_distances.shape == (1,)
+    assert "outside what the examples cover" in result.hint and "'hand.R'" in result.hint
+    # A reached target has none of it.
+    near = blender.solve(blender.example_targets()[3])
+    assert near.reached and not near.outside_cover and near.cover_distance == 0.0 and near.hint == ""
+    # Batches carry the same, per target.
+    batch = blender.solve_batch([target, blender.example_targets()[3]])
+    assert batch.outside_cover.tolist() == [True, False]
+    assert batch.cover_distance[0] == pytest.approx(result.cover_distance)
+    assert batch.result(0).hint == result.hint
+
+
+def test_a_y_up_target_is_recognised_as_the_wrong_space(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    inside = blender.example_targets()[[1, 4, 6]].mean(axis=0)
+    x, y, z = inside
+    as_y_up = np.array([x, z, -y])  # the same point written in a Y-up convention
+    result = blender.solve(as_y_up)
+    assert not result.reached and result.outside_cover and result.y_up_suspected
+    assert "Y-up" in result.hint
+    assert blender.solve(inside).reached
+
+
+def test_a_miss_inside_the_cover_is_not_called_outside(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=3, tolerance=1e-9,
+                                    max_iterations=1, restart=False)
+    target = blender.example_targets()[[0, 5, 9]].mean(axis=0)
+    result = blender.solve(target)
+    assert not result.reached and not result.outside_cover
+    assert result.cover_distance < 0.5 * blender.cover.spacings[0]
+    assert result.hint.startswith("not reached: the target is within what the examples cover")
+
+
+# -- stalled searches stop ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["nelder_mead", "gradient_descent"])
+def test_searches_stop_when_stalled_on_an_unreachable_target(cluster, method):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    for target in ([3.0, -2.0, 1.0], [0.0, 0.0, -1.0]):
+        lm = blender.solve(target)
+        other = blender.solve(target, method=method)
+        assert not other.reached and other.outside_cover
+        assert other.error <= other.rbf_errors[0] + 1e-12
+        assert other.error == pytest.approx(lm.error, rel=1e-3)
+        # Evaluations of the order of LM's, far below the budget (400 k = 3200 for NM).
+        assert other.evaluations <= 10 * lm.evaluations, (other.evaluations, lm.evaluations)
+
+
+@pytest.mark.parametrize("method", ["nelder_mead", "gradient_descent"])
+def test_stall_rule_does_not_stop_a_search_that_is_getting_there(cluster, method):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=6)
+    rng = np.random.default_rng(4)
+    target, _ = hand_position(cluster, [1, 4, 6], rng.dirichlet(np.ones(3)))
+    assert blender.solve(target, method=method).reached
+
+
+# -- sweeps: examples left out per target, subsets ---------------------------------------------
+
+
+def test_leave_one_out_sweep_never_uses_the_left_out_example(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=5)
+    targets = blender.example_targets()
+    n = cluster.n_examples
+    with_own = blender.solve_batch(targets)
+    assert np.all(with_own.reached)
+    sweep = blender.solve_batch(targets, exclude=range(n))
+    for i in range(n):
+        assert i not in sweep.indices[i]
+        assert i in with_own.indices[i]
+    assert np.median(sweep.errors) > np.median(with_own.errors)
+    # One target, several examples out; a mask works the same as lists.
+    single = blender.solve(targets[0], exclude=[0, 1, 2])
+    assert not set(single.indices.tolist()) & {0, 1, 2}
+    mask = np.zeros((n, n), dtype=bool)
+    mask[np.arange(n), np.arange(n)] = True
+    assert np.array_equal(blender.solve_batch(targets, exclude=mask).indices, sweep.indices)
+    with pytest.raises(solver.SolverError, match="fewer than k = 5"):
+        blender.solve(targets[0], exclude=range(6))
+    with pytest.raises(solver.SolverError, match="exclude has 2 entries for 10 targets"):
+        blender.solve_batch(targets, exclude=[0, 1])
+    with pytest.raises(solver.SolverError, match="must lie in 0..9"):
+        blender.solve(targets[0], exclude=[10])
+
+
+def test_subset_blender_solves_as_one_built_from_scratch(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R", offset=(0.0, 0.05, 0.0)), k=6)
+    keep = [9, 0, 3, 4, 7, 8, 2]
+    sub = blender.subset(keep)
+    fresh = solver.InverseBlender(cluster.subset(keep), solver.PositionConstraint("hand.R", offset=(0.0, 0.05, 0.0)),
+                                  k=6)
+    assert sub.k == 6 and sub.cluster.n_examples == 7 and blender.cluster.n_examples == 10
+    assert np.allclose(sub.normalizations, fresh.normalizations)
+    targets = np.concatenate((blender.example_targets()[[1, 5, 6]], [[3.0, -2.0, 1.0]]))
+    a, b = sub.solve_batch(targets), fresh.solve_batch(targets)
+    assert np.array_equal(a.indices, b.indices)
+    assert np.allclose(a.errors, b.errors, atol=1e-9)
+    assert np.array_equal(a.reached, b.reached) and np.array_equal(a.outside_cover, b.outside_cover)
+    # Indices of a subset's results refer to the subset; its poses are its own examples'.
+    assert np.allclose(sub.example_poses().positions, blender.example_poses().positions[keep])
+    assert solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8).subset([1, 2, 3]).k == 3
