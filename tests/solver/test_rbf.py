@@ -1,10 +1,33 @@
-"""Gaussian RBF weights: they reproduce the examples at their own parameters."""
+"""Gaussian RBF weights: the paper's kernel exp(-|e|^2 / sigma^2), checked against weights
+computed by hand; they reproduce the examples at their own parameters."""
+
+import math
 
 import numpy as np
 import pytest
 
 import solver
 from solver.rbf import default_sigma, project_weights, rbf_weights
+
+
+def test_rbf_weights_of_two_examples_match_the_hand_solved_gaussian_system():
+    # K = [[1, a], [a, 1]] with a = exp(-1^2 / sigma^2), k(q) = (b0, b1) with b_j =
+    # exp(-|q - e_j|^2 / sigma^2); w = K^-1 k solved by hand.
+    sigma, q = 0.9, 0.3
+    a = math.exp(-1.0 / sigma ** 2)
+    b0, b1 = math.exp(-(q ** 2) / sigma ** 2), math.exp(-((1.0 - q) ** 2) / sigma ** 2)
+    expected = np.array([b0 - a * b1, b1 - a * b0]) / (1.0 - a * a)
+    w = rbf_weights(np.array([[0.0], [1.0]]), np.array([q]), sigma)
+    assert np.allclose(w, expected, rtol=0.0, atol=1e-9)
+
+
+def test_rbf_weights_of_three_examples_match_precomputed_gaussian_weights():
+    # exp(-|e|^2 / 1.2^2) over the examples (0, 0), (1, 0), (0, 2) at query (0.4, 0.5),
+    # solved by Cramer's rule. Other kernels give other weights: exp(-|e| / sigma)
+    # (Laplacian) 0.4218, 0.3157, 0.1456; exp(-|e|^2 / (2 sigma^2)) 0.5327, 0.3920, 0.2312.
+    features = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    w = rbf_weights(features, np.array([0.4, 0.5]), 1.2)
+    assert np.allclose(w, [0.557800102435, 0.371751498356, 0.141344313921], rtol=0.0, atol=1e-9)
 
 
 def test_rbf_reproduces_each_example_at_its_own_features():
