@@ -24,6 +24,7 @@ with `example_targets()`), `subset(indices)` is the blender of a cluster variant
 from what this one prepared.
 """
 
+import inspect
 import time
 from dataclasses import dataclass, field
 
@@ -348,6 +349,24 @@ def _positive_or_none(name, value):
     return None if value is None else _positive(name, value)
 
 
+def _method_options(method, options):
+    """`options` as a dict of keyword arguments `method`'s optimizer accepts, else a SolverError."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict) or not all(isinstance(key, str) for key in options):
+        raise SolverError(f"method_options must be a dict of keyword arguments, got {options!r}")
+    if method == "rbf":
+        if options:
+            raise SolverError("method 'rbf' takes no method_options")
+        return {}
+    accepted = inspect.signature(get_optimizer(method)).parameters
+    unknown = sorted(key for key in options if key in ("problem", "start") or key not in accepted)
+    if unknown:
+        choices = ", ".join(name for name in accepted if name not in ("problem", "start"))
+        raise SolverError(f"optimizer '{method}' has no option {', '.join(unknown)}; it takes: {choices}")
+    return dict(options)
+
+
 def _count(name, value, minimum=0):
     """`value` as an int >= minimum (an integer-valued number), else a SolverError naming it."""
     try:
@@ -371,7 +390,11 @@ class InverseBlender:
     sigma: RBF kernel width in normalised feature units (None = the k examples' mean
     nearest-neighbour spacing, see `rbf`). tolerance: per-constraint error (m / rad) at
     which a solve stops and counts as reached. restart: when LM stalls above tolerance,
-    restart it from the best single example and keep the better.
+    restart it from the best single example and keep the better. method_options: keyword
+    arguments for the default optimizer (e.g. `{"delta": 0.0005, "max_sweeps": 200}` for
+    the coordinate search, `{"stall_window": None}` for Nelder-Mead), checked against its
+    signature here; a per-call `method=` other than the default runs with its defaults
+    unless that call gives its own `method_options`.
 
     Constraints are bound to the cluster's rig here (a PointingConstraint without an axis
     takes its bone's direction, see there); `constraints` is the bound ConstraintSet.
@@ -383,7 +406,7 @@ class InverseBlender:
     """
 
     def __init__(self, cluster, constraints, k=None, method="lm", sigma=None, tolerance=1e-4,
-                 max_iterations=40, restart=True):
+                 max_iterations=40, restart=True, method_options=None):
         if not isinstance(cluster, Cluster):
             cluster = Cluster(cluster)
         self.cluster = cluster
@@ -402,6 +425,7 @@ class InverseBlender:
         if method != "rbf":
             get_optimizer(method)
         self.method = method
+        self.method_options = _method_options(method, method_options)
         self.sigma = _positive_or_none("sigma", sigma)
         self.tolerance = _positive("tolerance", tolerance)
         self.max_iterations = _count("max_iterations", max_iterations)
@@ -514,21 +538,23 @@ class InverseBlender:
 
     # -- solving ---------------------------------------------------------------------
 
-    def solve(self, target, warm_start=None, method=None, exclude=None):
+    def solve(self, target, warm_start=None, method=None, exclude=None, method_options=None):
         """Solve one target: the flat target vector (or one target per constraint).
 
         warm_start: a previous SolveResult (or (indices, weights)); used as the start when it
         is better than the RBF start on this target (interactive re-solving).
         exclude: example indices (cluster order) this solve may not use.
+        method / method_options: this solve's optimizer and its keyword arguments (default:
+        the blender's own).
         """
         t0 = time.perf_counter()
         targets = self._targets(target, batch=False)
         mask = None if exclude is None else self._exclusion([exclude], 1)
-        batch = self._solve(targets, None if warm_start is None else [warm_start], method, mask)
+        batch = self._solve(targets, None if warm_start is None else [warm_start], method, mask, method_options)
         batch.time_s = time.perf_counter() - t0
         return batch.result(0)
 
-    def solve_batch(self, targets, warm_starts=None, method=None, exclude=None):
+    def solve_batch(self, targets, warm_starts=None, method=None, exclude=None, method_options=None):
         """Solve many targets (n, target_size) at once, vectorised across targets.
 
         warm_starts: None or a sequence (one per target, entries may be None).
@@ -541,12 +567,16 @@ class InverseBlender:
         if warm_starts is not None and len(warm_starts) != len(targets):
             raise SolverError(f"{len(warm_starts)} warm starts for {len(targets)} targets")
         mask = self._exclusion(exclude, len(targets))
-        batch = self._solve(targets, warm_starts, method, mask)
+        batch = self._solve(targets, warm_starts, method, mask, method_options)
         batch.time_s = time.perf_counter() - t0
         return batch
 
-    def _solve(self, targets, warm_starts, method, exclude=None):
+    def _solve(self, targets, warm_starts, method, exclude=None, method_options=None):
         method = self.method if method is None else method
+        if method_options is not None:
+            options = _method_options(method, method_options)
+        else:
+            options = self.method_options if method == self.method else {}
         indices, tf = self.nearest(targets, exclude)
         rbf_w = self._rbf_start(indices, tf)
         problem = _Problem(self, indices, targets)
@@ -572,9 +602,9 @@ class InverseBlender:
         else:
             optimizer = get_optimizer(method)
             if optimizer is levenberg_marquardt:
-                out = levenberg_marquardt(problem, start, self.max_iterations)
+                out = levenberg_marquardt(problem, start, **{"max_iterations": self.max_iterations, **options})
             else:
-                out = optimizer(problem, start)
+                out = optimizer(problem, start, **options)
             outcome_w, outcome_r = out.weights, out.residuals
             iterations, evaluations = out.iterations, out.evaluations
             if rbf_r is None:

@@ -31,7 +31,6 @@ writes out/bench/solver.json and the two Fig. 5-style error maps to
 out/bench/solver_error_maps.png. Timings are reported, never asserted.
 """
 
-import functools
 import json
 import math
 import pathlib
@@ -48,7 +47,7 @@ import numpy as np  # noqa: E402
 import solver  # noqa: E402
 from bars import at_least, at_most  # noqa: E402
 from demoblend_addon import humanoid  # noqa: E402
-from solver import optimize, quat  # noqa: E402
+from solver import quat  # noqa: E402
 from solver.ik import ArmChain, solve_arm_batch  # noqa: E402
 from solver.rbf import default_sigma  # noqa: E402
 
@@ -362,31 +361,16 @@ def pouring_targets(rig):
 # ---------------------------------------------------------------------------------------
 
 
-def method_with(method, **options):
-    """The `method=` name that runs optimizer `method` with `options` (its keyword arguments).
-
-    InverseBlender has no way to pass optimizer options (`_solve` calls `optimizer(problem,
-    start)`), so the benchmark registers the optimizer with its options bound, under a name
-    of its own, in `solver.optimize.OPTIMIZERS`, which `solve(method=...)` looks up: every
-    solve still goes through InverseBlender's own path (nearest examples, RBF start, the
-    never-worse-than-RBF check, timing).
-    """
-    if not options:
-        return method
-    name = f"{method}(" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"
-    optimize.OPTIMIZERS.setdefault(name, functools.partial(optimize.OPTIMIZERS[method], **options))
-    return name
-
-
 @dataclass(frozen=True)
 class Entry:
-    """One row of a comparison: a method (the JSON key), the blender it solves with and
-    the `method=` name passed to it, and its settings as stated in the JSON."""
+    """One row of a comparison: a method (the JSON key), the blender it solves with, the
+    `method=` passed to it with its `method_options`, and its settings as stated in the JSON."""
 
     key: str
     blender: object
     method: str
     settings: dict
+    options: dict = None
 
 
 def entries_for(blender, tuned, keys=ALL_METHODS, rbf_blender=None):
@@ -400,7 +384,7 @@ def entries_for(blender, tuned, keys=ALL_METHODS, rbf_blender=None):
             rows.append(Entry(key, rbf, "rbf", {"sigma": "automatic" if rbf.sigma is None else rbf.sigma}))
         else:
             options = tuned.get(key, {})
-            rows.append(Entry(key, blender, method_with(key, **options), dict(options)))
+            rows.append(Entry(key, blender, key, dict(options), dict(options)))
     return rows
 
 
@@ -409,14 +393,15 @@ def entries_for(blender, tuned, keys=ALL_METHODS, rbf_blender=None):
 # ---------------------------------------------------------------------------------------
 
 
-def solve_each(blender, targets, method=None, warm_starts=False):
+def solve_each(blender, targets, method=None, warm_starts=False, options=None):
     """Every target solved once on its own (warm_starts: each from the previous result, as
     when following a moving target): per-target errors (m or rad), iterations, evaluations,
     reached flags and solve times (s)."""
     out = {f: [] for f in ("errors", "iterations", "evaluations", "reached", "times")}
     res = None
     for target in targets:
-        res = blender.solve(target, method=method, warm_start=res if warm_starts else None)
+        res = blender.solve(target, method=method, warm_start=res if warm_starts else None,
+                            method_options=options)
         out["errors"].append(res.error)
         out["iterations"].append(res.iterations)
         out["evaluations"].append(res.evaluations)
@@ -458,15 +443,16 @@ def run_case(entries, targets, repeats, unit="mm", subsets=None):
     for entry in entries:
         blender = entry.blender
         vectorised = entry.key in ("rbf", "lm")
-        blender.solve(targets[0], method=entry.method)  # warm-up (imports, caches)
-        runs = [solve_each(blender, targets, entry.method) for _ in range(repeats if vectorised else 1)]
+        blender.solve(targets[0], method=entry.method, method_options=entry.options)  # warm-up
+        runs = [solve_each(blender, targets, entry.method, options=entry.options)
+                for _ in range(repeats if vectorised else 1)]
         run = dict(runs[-1])
         run["times"] = np.stack([r["times"] for r in runs])
         batch_s = None
         if vectorised:
             batch_times = []
             for _ in range(repeats):
-                batch = blender.solve_batch(targets, method=entry.method)
+                batch = blender.solve_batch(targets, method=entry.method, method_options=entry.options)
                 batch_times.append(batch.time_s)
             batch_s = float(np.median(batch_times))
         results[entry.key] = summarise(run, unit=unit, batch_s=batch_s)
@@ -508,7 +494,8 @@ def tune_coordinate_search(blender, goals):
             if previous is not None and previous["iterations_max"] < CS_SWEEPS[0]:
                 point = dict(previous, max_sweeps=sweeps)  # the cap never bound: same run
             else:
-                run = solve_each(blender, goals, method_with("coordinate_search", delta=delta, max_sweeps=sweeps))
+                run = solve_each(blender, goals, "coordinate_search",
+                                 options={"delta": delta, "max_sweeps": sweeps})
                 point = summarise(run)
                 point.update(delta=delta, max_sweeps=sweeps, iterations_max=int(np.max(run["iterations"])))
             curve.append(point)
@@ -524,8 +511,8 @@ def tune_nelder_mead(blender, goals):
     at its evaluation budget, strict tolerance."""
     grid, best = [], None
     for window in NM_STALL_WINDOWS:
-        run = solve_each(blender, goals, method_with("nelder_mead", stall_window=window,
-                                                     max_evaluations=EVALUATION_BUDGET))
+        run = solve_each(blender, goals, "nelder_mead",
+                         options={"stall_window": window, "max_evaluations": EVALUATION_BUDGET})
         point = summarise(run)
         point.update(stall_window=window)
         grid.append(point)

@@ -222,6 +222,25 @@ def test_bad_solver_parameters_raise_a_clear_message(cluster, options, message):
         solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), **options)
 
 
+def test_optimizer_options_reach_the_optimizer_and_unknown_ones_are_refused(cluster):
+    rng = np.random.default_rng(11)
+    target, _ = hand_position(cluster, [1, 4, 6], rng.dirichlet(np.ones(3)))
+    constraint = solver.PositionConstraint("hand.R")
+    coarse = solver.InverseBlender(cluster, constraint, k=6, method="coordinate_search", tolerance=1e-6,
+                                   method_options={"delta": 0.05, "max_sweeps": 2})
+    fine = solver.InverseBlender(cluster, constraint, k=6, method="coordinate_search", tolerance=1e-6,
+                                 method_options={"delta": 0.0005, "max_sweeps": 200})
+    few, many = coarse.solve(target), fine.solve(target)
+    assert few.iterations <= 2 < many.iterations and many.error < few.error
+    # per call: the same blender runs another optimizer's options, or its own by default
+    again = coarse.solve(target, method_options={"delta": 0.0005, "max_sweeps": 200})
+    assert again.error == pytest.approx(many.error, abs=1e-12) and coarse.solve(target).error == few.error
+    with pytest.raises(solver.SolverError, match=r"optimizer 'lm' has no option delta; it takes: max_iterations"):
+        solver.InverseBlender(cluster, constraint, method_options={"delta": 0.1})
+    with pytest.raises(solver.SolverError, match=r"method_options must be a dict"):
+        solver.InverseBlender(cluster, constraint, method_options=[("delta", 0.1)])
+
+
 def test_zero_iterations_and_a_given_sigma_are_accepted(cluster):
     target, _ = hand_position(cluster, [1, 4], [0.5, 0.5])
     blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=6, max_iterations=0,
