@@ -27,6 +27,7 @@ import threading
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
+from .checks import MAX_ABS_SCALAR, values_problem
 from .sample import FLAG_UNCALIBRATED, Kind, Sample
 
 log = logging.getLogger(__name__)
@@ -347,8 +348,7 @@ class CsvFlexParser(_GloveParserBase):
         except ValueError:
             self._bad(f"line {self.line_number}: not a list of numbers: {text[:40]!r}")
             return None
-        if not values or len(values) > self.max_values or any(v != v or v in (float("inf"), float("-inf"))
-                                                              for v in values):
+        if not values or len(values) > self.max_values or values_problem(values, MAX_ABS_SCALAR) is not None:
             self._bad(f"line {self.line_number}: {len(values)} values (1..{self.max_values} finite numbers expected)")
             return None
         self.stats.frames += 1

@@ -8,6 +8,13 @@ accordingly); ``speed=None`` plays as fast as the consumer drains (stamps keep t
 spacing and playback pauses while more than half of ``max_pending_poses`` wait undrained,
 so nothing is coalesced away). At the end the state becomes DISCONNECTED with the reason
 "end of take" -- or, with ``loop=True``, playback starts over.
+
+A damaged take plays what is intact (the reader keeps every sample before the damage and
+resynchronises after it); the damage is reported once through the Source failure API:
+``pop_failures()`` / ``last_error`` hold a failure of phase ``"take_damage"`` whose reason
+names the file and the first damaged offset, and ``damage`` lists every
+:class:`~.takefile.TakeDamage`. A path that is not a readable take (missing, a directory,
+a FIFO, a device, not a take file) raises from ``open()``, before any thread exists.
 """
 
 from __future__ import annotations
@@ -22,9 +29,20 @@ from typing import Any
 
 from .sample import Sample
 from .source import EndOfStream, SourceState, ThreadedSource
-from .takefile import Take, read_take
+from .takefile import Take, TakeDamage, read_take
 
 log = logging.getLogger(__name__)
+
+
+class TakeDamaged(Exception):
+    """The take being replayed is damaged; what is intact is played (see the module docstring)."""
+
+    def __init__(self, take: Take) -> None:
+        self.damage: list[TakeDamage] = list(take.damage)
+        first = take.damage[0] if take.damage else None
+        where = f"; first at byte {first.offset} ({first.kind.value})" if first is not None else ""
+        super().__init__(f"take file {take.path} is damaged ({take.damage_count} place(s){where}); "
+                         f"playing the {len(take.samples)} intact samples")
 
 
 class ReplaySource(ThreadedSource):
@@ -66,6 +84,11 @@ class ReplaySource(ThreadedSource):
         return {"path": self._path, "speed": self.speed, "loop": self.loop}
 
     @property
+    def damage(self) -> list[TakeDamage]:
+        """Every damaged place of the take (empty for an intact take)."""
+        return list(self.take.damage)
+
+    @property
     def duration_s(self) -> float:
         return self.take.duration_s
 
@@ -90,6 +113,10 @@ class ReplaySource(ThreadedSource):
     def open(self) -> None:
         super().open()
         take = self.take  # read (and fail) in open(), before any thread exists
+        if take.damaged and self.last_error is None:
+            problem = TakeDamaged(take)
+            self._note_failure("take_damage", problem, retrying=True)
+            log.warning("%s: %s", self.name, problem)
         self._samples = sorted(take.samples, key=lambda s: s.t_host_ns)
         self._times = [s.t_host_ns for s in self._samples]
 

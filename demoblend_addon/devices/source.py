@@ -38,6 +38,42 @@ Reading samples -- two consumers, one queue:
 State: ``src.state`` is a :class:`SourceState`, ``src.state_reason`` a sentence for the UI.
 Counters: ``src.stats`` is a live :class:`SourceStats` (``stats.snapshot()`` copies it).
 
+Untrusted values. Every new sample is checked before it is queued or handed to a sink
+(:mod:`.checks`: non-finite or absurd times, positions beyond 1e4 m, quaternions whose
+norm is far from 1, zero included). A bad sample never passes on: it is counted in
+``stats.malformed`` and ``stats.rejected_values``, its channel is listed in
+``src.flagged_channels`` (channel -> :class:`ChannelFlag` with the reason and the count),
+and the channel's last good value is re-published in its place flagged ``FLAG_UNTRACKED``
+(nothing, if it never had one). Nothing a sender sends can stop the reader.
+
+Failures -- what a session reads (decide on these fields, never on ``state_reason``):
+
+* ``src.last_error`` -- the newest :class:`SourceFailure` (``source``, ``phase``:
+  ``"connect"`` / ``"lost"`` / ``"reader"`` / ``"fatal"`` or a source's own, e.g. VRPN's
+  ``"not_served"`` and replay's ``"take_damage"``; ``reason``; ``exception`` class name;
+  ``retrying``; ``repeats``), kept after recovery;
+* ``src.pop_failures()`` -- the failures not yet reported, each distinct one *once*
+  (identical repeats in a row only raise ``repeats``, until a connection has worked for
+  ``stable_connection_s`` again): a session calls it every tick and
+  shows what it returns, and the recording goes on while ``retrying`` is True;
+* ``stats.reader_failures`` -- how many times the reader failed and was restarted.
+
+If the reader fails for *any* reason -- a transport error, or an unexpected exception
+from a parser or a hook (a bug, a hostile input) -- the thread does not die: it
+disconnects, records the failure (logged once, with the traceback for an unexpected one),
+waits the back-off and reconnects. Only :class:`FatalSourceError` and
+:class:`EndOfStream` end it. The back-off restarts from ``backoff_initial_s`` only after a
+connection delivered data for ``stable_connection_s`` (default ``backoff_max_s``); one that
+dies after a little data (a server that sends a few bytes and drops) keeps doubling it.
+
+Silent channels. A channel (per ``(source, channel, kind)``) that stays silent for
+``stale_after_periods`` times its own measured period -- never less than the source's
+``expected_period_s`` -- while other channels of the source are live is held: its last
+value is re-published once flagged ``FLAG_STALE`` (``stats.channel_stale_events``;
+``src.stale_channels`` lists the channels held now). When every channel is silent the whole
+source goes STALE as before. Off with ``per_channel_stale = False`` or without an
+``expected_period_s``.
+
 Writing a threaded source: subclass :class:`ThreadedSource` and implement
 
 ``_connect()``
@@ -105,7 +141,8 @@ import time
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Callable, Iterable
 
-from .sample import FLAG_STALE, Kind, Sample
+from .checks import sample_problem, usable_device_time
+from .sample import FLAG_STALE, FLAG_UNTRACKED, Kind, Sample
 
 log = logging.getLogger(__name__)
 
@@ -153,9 +190,41 @@ class SourceStats:
     send_coalesced: int = 0  # pending state commands replaced by a newer one with the same key
     send_expired: int = 0  # one-shot commands dropped because they were still queued too long
     sink_errors: int = 0   # exceptions raised by sinks (logged, not propagated)
+    rejected_values: int = 0  # samples with non-finite/absurd values (also counted in malformed)
+    channel_stale_events: int = 0  # times one channel went silent among live ones and was held
+    reader_failures: int = 0  # times the reader failed (connect, loss, error) and was restarted
 
     def snapshot(self) -> dict[str, int]:
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class SourceFailure:
+    """What went wrong with a source, for the session and the UI to read (never parse text).
+
+    ``phase`` says where: ``"connect"`` (the transport could not be opened), ``"lost"`` (a
+    transport error while streaming: unplugged, server closed), ``"reader"`` (an unexpected
+    exception in the reader -- a bug or a hostile input the parsers did not catch), or
+    ``"fatal"`` (retrying cannot help; the reader stopped). ``retrying`` is False only for
+    fatal failures. ``repeats`` counts identical failures in a row (same phase, exception
+    type and reason): the source reports the first one and only counts the others."""
+
+    source: str
+    phase: str
+    reason: str
+    exception: str            # the exception's class name
+    retrying: bool
+    repeats: int = 1
+    t_monotonic: float = 0.0  # time.monotonic() of the first of the repeats
+
+
+@dataclass(frozen=True)
+class ChannelFlag:
+    """Why a channel's values were refused: the latest reason and how many samples."""
+
+    channel: str
+    reason: str
+    rejected: int
 
 
 class Source:
@@ -169,6 +238,8 @@ class Source:
     source_type = "source"
     max_pending_poses = 8192
     outbox_maxlen = 64
+    #: channels remembered in ``flagged_channels`` (names come from the network)
+    max_flagged_channels = 256
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -184,6 +255,12 @@ class Source:
         self._state_reason = "not started"
         self._opened = False
         self._closed = False
+        self._flagged: dict[str, ChannelFlag] = {}
+        # per (source, channel, kind): [monotonic arrival of the newest sample, period estimate s]
+        self._arrivals: dict[tuple[str, str, Kind], list[float]] = {}
+        self._last_error: SourceFailure | None = None
+        self._repeat_key: tuple | None = None  # what the last failure was, to count repeats
+        self._new_failures: collections.deque[SourceFailure] = collections.deque(maxlen=16)
 
     # ----- state -----------------------------------------------------------------------
     @property
@@ -199,6 +276,52 @@ class Source:
             log.debug("%s: %s (%s)", self.name, state.value, reason)
         self._state = state
         self._state_reason = reason
+
+    @property
+    def last_error(self) -> SourceFailure | None:
+        """The most recent failure (None until one happens); kept after recovery."""
+        return self._last_error
+
+    def pop_failures(self) -> list[SourceFailure]:
+        """Failures not reported yet, oldest first: each distinct failure appears once
+        (identical repeats only raise ``last_error.repeats``). Any thread."""
+        with self._lock:
+            found = list(self._new_failures)
+            self._new_failures.clear()
+        return found
+
+    def _note_failure(self, phase: str, exc: BaseException, retrying: bool) -> bool:
+        """Record a failure; True when it is new (not a repeat of the last one)."""
+        reason = str(exc) or type(exc).__name__
+        key = (phase, reason, type(exc).__name__, retrying)
+        with self._lock:
+            previous = self._last_error
+            if previous is not None and key == self._repeat_key:
+                self._last_error = replace(previous, repeats=previous.repeats + 1)
+                return False
+            failure = SourceFailure(self.name, phase, reason, type(exc).__name__, retrying,
+                                    t_monotonic=time.monotonic())
+            self._last_error = failure
+            self._repeat_key = key
+            self._new_failures.append(failure)
+        return True
+
+    def _recovered(self) -> None:
+        """The source worked well again: the next failure is news even if it is the same."""
+        with self._lock:
+            self._repeat_key = None
+
+    @property
+    def flagged_channels(self) -> dict[str, ChannelFlag]:
+        """Channels whose values were refused (non-finite, absurd): channel -> ChannelFlag."""
+        with self._lock:
+            return dict(self._flagged)
+
+    @property
+    def stale_channels(self) -> list[str]:
+        """Channels currently held with FLAG_STALE (silent for 3x their period)."""
+        with self._lock:
+            return sorted({key[1] for key, s in self._last_pose.items() if s.flags & FLAG_STALE})
 
     def settings(self) -> dict[str, Any]:
         """JSON-serialisable settings, written into take-file headers."""
@@ -253,18 +376,43 @@ class Source:
     def _publish(self, samples: Iterable[Sample], *, count: bool = True) -> None:
         """Queue samples for ``drain`` and hand them to the sinks. Any thread may call it.
 
-        ``count=False`` for re-published (held) samples, which are not new data."""
+        ``count=False`` for re-published (held) samples, which are not new data. New samples
+        are checked (:func:`~.checks.sample_problem`): one with a non-finite or absurd value
+        is replaced by its channel's last good value flagged ``FLAG_UNTRACKED`` (dropped when
+        there is none), counted in ``stats.malformed``/``rejected_values`` and its channel
+        flagged in ``flagged_channels``."""
         samples = list(samples)
         if not samples:
             return
+        if count:
+            for sample in samples:
+                if sample_problem(sample) is not None:
+                    samples = self._replace_rejected(samples)
+                    break
+            if not samples:
+                return
+        now = time.monotonic()
         with self._lock:
             pending = self._pending
             last_pose = self._last_pose
+            arrivals = self._arrivals
             for sample in samples:
                 pending.append(sample)
                 if sample.kind in POSE_LIKE_KINDS:
                     self._pending_poses += 1
-                    last_pose[(sample.source, sample.channel, sample.kind)] = sample
+                    key = (sample.source, sample.channel, sample.kind)
+                    if count:
+                        previous = last_pose.get(key)
+                        arrival = arrivals.get(key)
+                        if arrival is None:
+                            arrivals[key] = [now, 0.0]
+                        else:
+                            arrival[0] = now
+                            if previous is not None and sample.t_host_ns > previous.t_host_ns:
+                                step = (sample.t_host_ns - previous.t_host_ns) / 1e9
+                                # the channel's own period: a smoothed interval between its samples
+                                arrival[1] = step if not arrival[1] else 0.9 * arrival[1] + 0.1 * step
+                    last_pose[key] = sample
             if count:
                 self.stats.received += len(samples)
             if self._pending_poses > self.max_pending_poses:
@@ -282,6 +430,34 @@ class Source:
                         log.exception("%s: sink %r failed (further failures are counted only)",
                                       self.name, sink)
                     break
+
+    def _replace_rejected(self, samples: list[Sample]) -> list[Sample]:
+        """The samples with every unusable one replaced (or dropped); see :meth:`_publish`."""
+        kept: list[Sample] = []
+        good_in_batch: dict[tuple[str, str, Kind], Sample] = {}
+        for sample in samples:
+            problem = sample_problem(sample)
+            key = (sample.source, sample.channel, sample.kind)
+            if problem is None:
+                kept.append(sample)
+                good_in_batch[key] = sample
+                continue
+            with self._lock:
+                self.stats.malformed += 1
+                self.stats.rejected_values += 1
+                flag = self._flagged.get(sample.channel)
+                if flag is not None or len(self._flagged) < self.max_flagged_channels:
+                    self._flagged[sample.channel] = ChannelFlag(sample.channel, problem,
+                                                                1 if flag is None else flag.rejected + 1)
+                good = good_in_batch.get(key) or self._last_pose.get(key)
+            if self.stats.rejected_values == 1:
+                log.warning("%s: refused a sample on %s (%s); further ones are counted in "
+                            "stats.rejected_values", self.name, sample.channel, problem)
+            if good is not None and sample.kind in POSE_LIKE_KINDS:
+                t_host_ns = sample.t_host_ns if isinstance(sample.t_host_ns, int) else time.monotonic_ns()
+                kept.append(replace(good, t_host_ns=t_host_ns, t_device=None, seq=None,
+                                    flags=(good.flags | FLAG_UNTRACKED) & ~FLAG_STALE))
+        return kept
 
     def drain(self, newest_only: bool = False) -> list[Sample]:
         """Every sample since the last drain, or (``newest_only``) every event plus the newest
@@ -419,6 +595,12 @@ class ThreadedSource(Source):
     watchdog_s: float | None = None
     backoff_initial_s = 0.5
     backoff_max_s = 5.0
+    #: a connection that delivered data for at least this long (default: ``backoff_max_s``)
+    #: restarts the back-off from ``backoff_initial_s``; one that dies sooner -- a server
+    #: that sends a little and drops -- keeps doubling it like a failed connect
+    stable_connection_s: float | None = None
+    #: hold a channel silent for ``stale_after_periods`` times its own period among live ones
+    per_channel_stale = True
     #: minimum spacing of output writes (the WiiMote needs ~10 ms)
     min_write_interval_s = 0.0
     join_timeout_s = 5.0
@@ -518,13 +700,12 @@ class ThreadedSource(Source):
                     final = (SourceState.DISCONNECTED, str(exc) or "end of stream")
                     return
                 except FatalSourceError as exc:
-                    log.error("%s: %s", self.name, exc)
-                    final = (SourceState.ERROR, str(exc))
+                    final = self._fatal(exc)
                     return
                 except Exception as exc:
                     self._safe_disconnect()
                     self.stats.connect_failures += 1
-                    self._fail_and_wait(exc, backoff, "cannot connect")
+                    self._fail_and_wait(exc, backoff, "cannot connect", "connect")
                     backoff = min(backoff * 2.0, self.backoff_max_s)
                     continue
                 if ever_connected:
@@ -532,25 +713,26 @@ class ThreadedSource(Source):
                 ever_connected = True
                 self._connected = True
                 self._got_data = False
-                self._on_connected()
-                self._set_state(SourceState.STALE, self._waiting_reason())
+                connected_at = time.monotonic()
                 try:
+                    self._on_connected()
+                    self._set_state(SourceState.STALE, self._waiting_reason())
                     self._stream()
                 except EndOfStream as exc:
                     final = (SourceState.DISCONNECTED, str(exc) or "end of stream")
                     return
                 except FatalSourceError as exc:
-                    log.error("%s: %s", self.name, exc)
-                    final = (SourceState.ERROR, str(exc))
+                    final = self._fatal(exc)
                     return
-                except Exception as exc:
+                except Exception as exc:  # anything at all: restart the reader, never die
                     self._safe_disconnect()
-                    if self._got_data:  # it worked for a while: start the back-off afresh
-                        backoff = self.backoff_initial_s
+                    stable_s = self.backoff_max_s if self.stable_connection_s is None else self.stable_connection_s
+                    if self._got_data and time.monotonic() - connected_at >= stable_s:
+                        backoff = self.backoff_initial_s  # it worked for a while: afresh
+                        self._recovered()
                     expected = isinstance(exc, self.transport_errors)
-                    if not expected:
-                        log.exception("%s: unexpected error while streaming", self.name)
-                    self._fail_and_wait(exc, backoff, "lost" if expected else "error")
+                    self._fail_and_wait(exc, backoff, "lost" if expected else "error",
+                                        "lost" if expected else "reader")
                     backoff = min(backoff * 2.0, self.backoff_max_s)
                     continue
                 return  # _stream returned: stop requested
@@ -558,10 +740,23 @@ class ThreadedSource(Source):
             self._safe_disconnect()
             self._set_state(*final)
 
-    def _fail_and_wait(self, exc: BaseException, backoff: float, what: str) -> None:
+    def _fatal(self, exc: FatalSourceError) -> tuple[SourceState, str]:
+        self._note_failure("fatal", exc, retrying=False)
+        log.error("%s: %s", self.name, exc)
+        return (SourceState.ERROR, str(exc))
+
+    def _fail_and_wait(self, exc: BaseException, backoff: float, what: str, phase: str) -> None:
+        """ERROR with the reason, the failure recorded (and logged once), then the back-off."""
+        self.stats.reader_failures += 1
         detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
         self._set_state(SourceState.ERROR, f"{what}: {detail}; retrying in {backoff:.1f} s")
-        log.warning("%s: %s: %s; retrying in %.1f s", self.name, what, detail, backoff)
+        if self._note_failure(phase, exc, retrying=True):
+            if phase == "reader":
+                log.error("%s: unexpected error in the reader (restarting it)", self.name, exc_info=exc)
+            else:
+                log.warning("%s: %s: %s; retrying in %.1f s", self.name, what, detail, backoff)
+        else:
+            log.debug("%s: %s again: %s; retrying in %.1f s", self.name, what, detail, backoff)
         self._wait_backoff(backoff)
 
     def _wait_backoff(self, seconds: float) -> None:
@@ -579,10 +774,12 @@ class ThreadedSource(Source):
         """Read until stop is requested; exceptions propagate to ``_run``."""
         last_data = time.monotonic()
         stale = True
+        next_channel_check = 0.0
         while not self._stop_event.is_set():
             self._service_outbox()
             samples = self._read(self.read_timeout_s)
             now = time.monotonic()
+            period = self.expected_period_s
             if samples:
                 self._got_data = True
                 last_data = now
@@ -590,16 +787,41 @@ class ThreadedSource(Source):
                 if stale:
                     stale = False
                     self._set_state(SourceState.STREAMING, "receiving data")
-                continue
             silent_for = now - last_data
+            if period is not None and self.per_channel_stale and not stale and now >= next_channel_check:
+                # the source is live (else it goes STALE as a whole below): hold silent channels
+                next_channel_check = now + min(period, self.read_timeout_s)
+                self._hold_silent_channels(now, period)
+            if samples:
+                continue
             if self.watchdog_s is not None and silent_for > self.watchdog_s:
                 raise TransportLost(f"no data for {silent_for:.1f} s (watchdog)")
-            period = self.expected_period_s
             if not stale and period is not None and silent_for > self.stale_after_periods * period:
                 stale = True
                 self.stats.stale_events += 1
                 self._set_state(SourceState.STALE, f"no data for {silent_for * 1000:.0f} ms")
                 self._publish_stale_poses()
+
+    def _hold_silent_channels(self, now: float, period: float) -> None:
+        """Hold (re-publish flagged FLAG_STALE) every channel silent for ``stale_after_periods``
+        times its own period -- never sooner than the whole source would go STALE -- while
+        other channels of the source stay live (devices.md §6)."""
+        now_ns = time.monotonic_ns()
+        periods = self.stale_after_periods
+        held = []
+        with self._lock:
+            last_pose = self._last_pose
+            newest = max((arrival[0] for arrival in self._arrivals.values()), default=0.0)
+            if now - newest > periods * period:
+                return  # every channel is silent: that is the whole source going STALE
+            for key, (arrived, own_period) in self._arrivals.items():
+                if now - arrived > periods * max(own_period, period):
+                    sample = last_pose.get(key)
+                    if sample is not None and not sample.flags & FLAG_STALE:
+                        held.append(replace(sample, t_host_ns=now_ns, flags=sample.flags | FLAG_STALE))
+            if held:
+                self.stats.channel_stale_events += len(held)
+        self._publish(held, count=False)
 
     def _publish_stale_poses(self) -> None:
         """Hold the last pose of every channel, flagged, so consumers see it is not live."""
@@ -725,6 +947,7 @@ class DeviceClock:
         # the current run of late samples: (host time of its first, (t_host_ns, offset_ns) of its least late)
         self._late_run: tuple[int, tuple[int, int]] | None = None
         self.resets = 0
+        self.refused = 0  # device times refused as unusable
 
     def reset(self) -> None:
         self._window.clear()
@@ -737,7 +960,13 @@ class DeviceClock:
         return self._window[0][1] if self._window else None
 
     def to_host_ns(self, t_device_s: float, t_host_ns: int) -> int:
-        """The host time of a device timestamp, given the host time the sample arrived."""
+        """The host time of a device timestamp, given the host time the sample arrived.
+
+        An unusable device time (non-finite, absurd: :func:`~.checks.usable_device_time`)
+        never reaches the mapping: the arrival time is returned as it is."""
+        if not usable_device_time(t_device_s):
+            self.refused += 1
+            return t_host_ns
         if self._unwrap is not None:
             t_device_s = self._unwrap(t_device_s)
         device_ns = int(round(t_device_s * 1e9))

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from ._quat import quat_multiply, quat_rotate
+from .checks import pose_problem, usable_device_time
 from .osc import OscMessage, parse_packet
 from .sample import FLAG_UNTRACKED, Kind, Sample
 from .source import DeviceClock, FatalSourceError, ThreadedSource
@@ -159,6 +160,10 @@ class VmcDecoder:
         self.ignored = 0
         self.packets = 0
         self.names_refused = 0  # names not remembered (seen_names or bones) because the cap was reached
+        #: bone/root poses with unusable values (NaN, inf, absurd, zero quaternion) not used
+        #: for chaining; their samples still go out with the values as sent, and the source
+        #: (``Source._publish``) refuses them, counts them and flags the channel untracked
+        self.poses_refused = 0
         self.status: dict[str, int] = {}
         self._seen_lock = threading.Lock()
         self._seen_names: set[str] = set()
@@ -218,17 +223,26 @@ class VmcDecoder:
         self._mapping_state = _MappingState(types.MappingProxyType(dict(mapping)))
 
     def decode(self, data: bytes, t_host_ns: int) -> list[Sample]:
-        """Samples of one UDP datagram. Bad packets and messages are counted, never raised."""
+        """Samples of one UDP datagram. Bad packets and messages are counted, never raised.
+
+        Status and time come first: a ``/VMC/Ext/OK`` or ``/VMC/Ext/T`` anywhere in the
+        datagram (a bundle) applies to every pose of that datagram. A pose with unusable
+        values is never stored for chaining (``poses_refused``): its sample carries the
+        values as sent, for the source to refuse and flag (see :mod:`.checks`)."""
         self.packets += 1
         messages, malformed = parse_packet(data)
         self.malformed += malformed
         t_device = None
         for message in messages:
-            if message.address == "/VMC/Ext/T":
-                if message.args and isinstance(message.args[0], float):
-                    t_device = message.args[0]
-                else:
+            address = message.address
+            if address == "/VMC/Ext/T":
+                args = message.args
+                if args and isinstance(args[0], float) and usable_device_time(args[0]):
+                    t_device = args[0]
+                else:  # NaN, inf or absurd: the poses keep the host's arrival time
                     self.malformed += 1
+            elif address == "/VMC/Ext/OK":
+                self._status(message)
         if t_device is not None and self.clock is not None:
             t_host_ns = self.clock.to_host_ns(t_device, t_host_ns)
         flags = FLAG_UNTRACKED if self.status.get("tracking", 1) == 0 else 0
@@ -244,12 +258,14 @@ class VmcDecoder:
                 if name not in self._local and len(self._local) >= self.max_names:
                     self.names_refused += 1  # a sender cycling bone names: do not chain them all
                     continue
-                self._local[name] = (pos, (quat[3], quat[0], quat[1], quat[2]))
-                if self.bone_space == "local":
-                    out.append(self._sample("bone:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
-                                            flags))
-                else:
+                if self.bone_space == "world" and pose_problem(pos, quat) is None:
+                    self._local[name] = (pos, (quat[3], quat[0], quat[1], quat[2]))
                     bones.append(name)
+                    continue
+                if self.bone_space == "world":
+                    self.poses_refused += 1
+                out.append(self._sample("bone:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
+                                        flags))
             elif address in _DEVICE_PREFIXES:
                 pose = self._pose_args(message)
                 if pose is None:
@@ -262,12 +278,13 @@ class VmcDecoder:
                 if pose is None:
                     continue
                 name, pos, quat = pose
-                self._root = (pos, (quat[3], quat[0], quat[1], quat[2]))
+                if pose_problem(pos, quat) is None:
+                    self._root = (pos, (quat[3], quat[0], quat[1], quat[2]))
+                else:
+                    self.poses_refused += 1
                 out.append(self._sample("root:" + name, t_host_ns, t_device, _unity_pose_to_blender(pos, quat),
                                         flags))
-            elif address == "/VMC/Ext/OK":
-                self._status(message)
-            elif address == "/VMC/Ext/T":
+            elif address == "/VMC/Ext/OK" or address == "/VMC/Ext/T":
                 pass
             else:
                 self.ignored += 1

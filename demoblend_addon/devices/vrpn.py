@@ -50,6 +50,11 @@ TYPE_DESCRIPTION = -2
 DISCONNECT_MESSAGE = -5
 POS_QUAT_TYPE_NAME = "vrpn_Tracker Pos_Quat"
 MAX_MESSAGE = 1 << 20  # anything longer is a framing error, not a real message
+#: a sender or type name longer than this is refused (vrpn's own names are < 100 bytes):
+#: a hostile server must not make us keep megabytes per description
+MAX_NAME_LENGTH = 255
+#: senders and types remembered per connection (a real server describes ~20 of each)
+MAX_DESCRIPTIONS = 256
 
 _COOKIE_RE = re.compile(rb"^vrpn: ver\. (\d\d)\.(\d\d)")
 
@@ -170,6 +175,10 @@ class VrpnTrackerDecoder:
         self.senders: dict[int, str] = {}
         self.types: dict[int, str] = {}
         self.malformed = 0
+        #: descriptions not kept: a name over MAX_NAME_LENGTH, or a table already full
+        self.descriptions_refused = 0
+        #: Pos_Quat messages of our tracker decoded on this connection
+        self.tracker_messages = 0
         self.disconnect_requested = False
         self._tracker_id: int | None = None
         self._pos_quat_id: int | None = None
@@ -180,6 +189,7 @@ class VrpnTrackerDecoder:
         self.senders.clear()
         self.types.clear()
         self._tracker_id = self._pos_quat_id = None
+        self.tracker_messages = 0
         self._sequence.reset()
         self.disconnect_requested = False
         if self.clock is not None:
@@ -195,19 +205,25 @@ class VrpnTrackerDecoder:
                 self.gaps += self._sequence.update(message.seq)
             type_id = message.type
             if type_id == SENDER_DESCRIPTION or type_id == TYPE_DESCRIPTION:
+                if len(message.payload) > 4 + MAX_NAME_LENGTH + 1:
+                    self.descriptions_refused += 1
+                    continue
                 try:
                     name = decode_description(message.payload)
                 except VrpnProtocolError:
                     self.malformed += 1
                     continue
+                # the two names we use are always taken, even when a table is full
                 if type_id == SENDER_DESCRIPTION:
-                    self.senders[message.sender] = name
                     if name == self.tracker:
                         self._tracker_id = message.sender
-                else:
-                    self.types[message.sender] = name
-                    if name == POS_QUAT_TYPE_NAME:
-                        self._pos_quat_id = message.sender
+                elif name == POS_QUAT_TYPE_NAME:
+                    self._pos_quat_id = message.sender
+                table = self.senders if type_id == SENDER_DESCRIPTION else self.types
+                if message.sender not in table and len(table) >= MAX_DESCRIPTIONS:
+                    self.descriptions_refused += 1
+                    continue
+                table[message.sender] = name
                 continue
             if type_id == DISCONNECT_MESSAGE:
                 self.disconnect_requested = True
@@ -218,6 +234,7 @@ class VrpnTrackerDecoder:
                 self.malformed += 1
                 continue
             sensor, _, px, py, pz, qx, qy, qz, qw = POS_QUAT.unpack_from(message.payload)
+            self.tracker_messages += 1
             if self.up_axis == "y":
                 px, py, pz = px, -pz, py
                 qx, qy, qz = qx, -qz, qy
@@ -258,13 +275,36 @@ def parse_device_name(spec: str) -> tuple[str, str, int]:
     return tracker, host, port
 
 
+class TrackerNotServed(Exception):
+    """The server described itself but sent nothing for our tracker name (not a wire error:
+    VRPN just stays silent for a name it does not have). ``described`` lists the sender
+    names the server did describe, for the user to pick the right one."""
+
+    def __init__(self, tracker: str, described: list[str], silent_s: float) -> None:
+        self.tracker = tracker
+        self.described = described
+        self.silent_s = silent_s
+        names = ", ".join(repr(n) for n in described) or "none"
+        super().__init__(f"no data for tracker {tracker!r} after {silent_s:.0f} s: the name may be wrong; "
+                         f"the server describes {names}")
+
+
 class VRPNSource(ThreadedSource):
-    """A VRPN tracker (``Tracker0@host[:port]``) read over TCP in its own thread."""
+    """A VRPN tracker (``Tracker0@host[:port]``) read over TCP in its own thread.
+
+    Beyond the base class: a connection whose tracker data stops for ``stale_reconnect_s``
+    after it had streamed is dropped and re-opened (a server that hangs keeps the socket
+    open); a tracker name that gets no data for ``not_served_after_s`` after connecting is
+    reported once per connection as a :class:`TrackerNotServed` failure (``pop_failures()``,
+    ``last_error``, phase ``"not_served"``) naming the senders the server described, and
+    the state reason says so -- the connection stays open in case the tracker appears."""
 
     source_type = "vrpn"
     expected_period_s = 1 / 50
     read_timeout_s = 0.05
     connect_timeout_s = 2.0
+    stale_reconnect_s = 3.0
+    not_served_after_s = 3.0
 
     def __init__(self, device: str, *, sensor_map: Mapping[int, str] | None = None, up_axis: str = "z",
                  name: str | None = None, use_device_clock: bool = True) -> None:
@@ -276,6 +316,9 @@ class VRPNSource(ThreadedSource):
         self.server_version: tuple[int, int] | None = None
         self._socket: socket.socket | None = None
         self._parser = VrpnStreamParser()
+        self._connected_at = 0.0
+        self._last_tracker_data: float | None = None
+        self._not_served_reported = False
 
     def settings(self) -> dict[str, Any]:
         return {"device": self.device, "sensor_map": {str(k): v for k, v in self.decoder.sensor_map.items()},
@@ -305,6 +348,9 @@ class VRPNSource(ThreadedSource):
         self._socket = sock
         self._parser = VrpnStreamParser()
         self.decoder.reset()
+        self._connected_at = time.monotonic()
+        self._last_tracker_data = None
+        self._not_served_reported = False
         log.info("%s: connected to %s:%d (VRPN %02d.%02d)", self.name, self.host, self.port, major, minor)
 
     def _read(self, timeout_s: float) -> list[Sample]:
@@ -315,6 +361,7 @@ class VRPNSource(ThreadedSource):
         try:
             data = sock.recv(1 << 16)
         except socket.timeout:
+            self._check_silence()
             return []
         if not data:
             raise TransportLost(f"{self.device}: server closed the connection")
@@ -331,7 +378,28 @@ class VRPNSource(ThreadedSource):
         if decoder.disconnect_requested:
             self._publish(samples)
             raise TransportLost(f"{self.device}: server sent a disconnect message")
+        if decoder.tracker_messages:
+            decoder.tracker_messages = 0
+            self._last_tracker_data = time.monotonic()
+        self._check_silence()
         return samples
+
+    def _check_silence(self) -> None:
+        """Reconnect a stream STALE for too long; report a tracker name never served."""
+        now = time.monotonic()
+        last = self._last_tracker_data
+        if last is not None:
+            if now - last > self.stale_reconnect_s:
+                raise TransportLost(f"{self.device}: no tracker data for {now - last:.1f} s after streaming "
+                                    "(server hung?); reconnecting")
+            return
+        if not self._not_served_reported and now - self._connected_at > self.not_served_after_s:
+            self._not_served_reported = True
+            problem = TrackerNotServed(self.tracker, sorted(self.decoder.senders.values())[:32],
+                                       now - self._connected_at)
+            if self._note_failure("not_served", problem, retrying=True):
+                log.warning("%s: %s", self.name, problem)
+            self._set_state(self.state, str(problem))
 
     def _take_framing_errors(self) -> int:
         count, self._parser.malformed = self._parser.malformed, 0

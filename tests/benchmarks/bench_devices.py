@@ -7,7 +7,12 @@ Run `python tests/benchmarks/bench_devices.py` (about 10 s). Measures, on one co
 * end-to-end latency from sending a VMC datagram on loopback to its sample being in the
   source's queue (a sink records the moment it is queued): median and p99,
 * the CPU share of this process while a separate sender process streams VMC at 120 Hz with
-  4 trackers per bundle and the main thread drains at 60 Hz like the Blender pump.
+  4 trackers per bundle and the main thread drains at 60 Hz like the Blender pump,
+* the peak memory of reading a 1 GiB take with ``stream_take``, each in a fresh process: the
+  peak RSS and its growth while reading a generated take of real records, the same at
+  128 MiB (the peak must not depend on the size), a sparse 1 GiB file (a crash that left a
+  preallocated hole) read with ``read_take``, and the tracemalloc peak of the reader's own
+  allocations on 16 MiB and 64 MiB takes (tracemalloc is too slow for 1 GiB).
 
 Prints a table and writes out/bench/devices.json. Timings are reported, never asserted.
 """
@@ -30,7 +35,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from demoblend_addon.devices import osc, vrpn  # noqa: E402
-from demoblend_addon.devices.sample import Kind, Sample  # noqa: E402
+from demoblend_addon.devices.sample import FLAG_STALE, Kind, Sample  # noqa: E402
 from demoblend_addon.devices.takefile import TakeWriter, parse_take  # noqa: E402
 from demoblend_addon.devices.vmc import VMCSource, VmcDecoder  # noqa: E402
 
@@ -38,6 +43,13 @@ OUT = ROOT / "out" / "bench"
 PARSE_SECONDS = 0.4      # time spent on each parser case
 LATENCY_PACKETS = 600
 IDLE_STREAM_SECONDS = 3.0
+TAKE_MEMORY_RUNS = [  # (key, file size, how to read, sparse?, tracemalloc?)
+    ("take_stream_1gib", 1 << 30, "stream", False, False),
+    ("take_stream_128mib", 128 << 20, "stream", False, False),
+    ("take_sparse_1gib", 1 << 30, "read", True, False),
+    ("take_stream_16mib_traced", 16 << 20, "stream", False, True),
+    ("take_stream_64mib_traced", 64 << 20, "stream", False, True),
+]
 
 
 @dataclass
@@ -155,6 +167,8 @@ def measure_udp_latency(packets: int = LATENCY_PACKETS) -> tuple[float, float]:
 
     def sink(sample: Sample) -> None:
         t = time.monotonic_ns()
+        if sample.flags & FLAG_STALE:  # a channel held after it fell silent: no datagram
+            return
         key = sample.channel.split(":", 1)[1]
         if key in sent_at:
             latencies.append((t - sent_at[key]) / 1e6)
@@ -218,6 +232,68 @@ def measure_idle_stream_cpu(seconds: float = IDLE_STREAM_SECONDS, hz: float = 12
     return 100.0 * (cpu1 - cpu0) / (wall1 - wall0), source.stats.received
 
 
+TAKE_MEMORY_SCRIPT = r"""
+import json, resource, sys, time, tracemalloc
+sys.path.insert(0, sys.argv[1])
+from demoblend_addon.devices.takefile import read_take, stream_take
+traced = sys.argv[4] == "1"
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+count = [0]
+def sink(sample):
+    count[0] += 1
+if traced:
+    tracemalloc.start()
+start = time.perf_counter()
+take = stream_take(sys.argv[2], sink) if sys.argv[3] == "stream" else read_take(sys.argv[2])
+seconds = time.perf_counter() - start
+peak = tracemalloc.get_traced_memory()[1] if traced else None
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+print(json.dumps({"samples": count[0] + len(take.samples), "seconds": seconds, "peak_rss_kib": after,
+                  "peak_rss_growth_kib": after - before, "traced_peak_bytes": peak,
+                  "damage": [d.kind.value for d in take.damage]}))
+"""
+
+
+def write_big_take(path: pathlib.Path, size: int) -> None:
+    """A take of about ``size`` bytes: real records (a 255-value sample block repeated)."""
+    with TakeWriter(path, fsync=False) as writer:
+        writer.append(Sample("bench", "big", 0, None, None, Kind.SCALARS, tuple(float(v) for v in range(255))))
+    data = path.read_bytes()
+    header_end = len(data) - 17  # before the end record: the header, a stream record, one sample
+    sample_record = data[header_end - (5 + 14 + 1 + 255 * 8 + 4):header_end]
+    block = sample_record * max(1, (4 << 20) // len(sample_record))
+    with open(path, "r+b") as handle:
+        handle.seek(header_end)
+        written = header_end
+        while written < size:
+            handle.write(block)
+            written += len(block)
+        handle.truncate()  # no end record: that keeps the reader honest about the count
+
+
+def measure_take_memory() -> dict:
+    """Peak RSS growth (KiB) and time of reading takes in a fresh process each."""
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = pathlib.Path(tmp) / "big.dbtake"
+        for key, size, how, sparse, traced in TAKE_MEMORY_RUNS:
+            if sparse:
+                with TakeWriter(path, overwrite=True, fsync=False) as writer:
+                    writer.append(Sample("bench", "x", 0, None, None, Kind.POSE, (0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)))
+                data = path.read_bytes()[:-17]
+                path.write_bytes(data)
+                with open(path, "r+b") as handle:
+                    handle.truncate(len(data) + size)
+            else:
+                write_big_take(path, size)
+            out = subprocess.run([sys.executable, "-c", TAKE_MEMORY_SCRIPT, str(ROOT), str(path), how,
+                                  "1" if traced else "0"],
+                                 check=True, capture_output=True, text=True).stdout
+            results[key] = json.loads(out.strip().splitlines()[-1]) | {"file_bytes": path.stat().st_size}
+            path.unlink()
+    return results
+
+
 def main() -> dict:
     results: dict = {"parse_samples_per_s": {}}
     rows = []
@@ -234,6 +310,18 @@ def main() -> dict:
     results["idle_stream_cpu_percent"] = round(cpu, 2)
     results["idle_stream_samples_received"] = received
     rows.append(("idle VMC 120 Hz x 4 trackers, CPU", f"{cpu:.2f} % of one core"))
+    memory = measure_take_memory()
+    for key, run in memory.items():
+        size = f"{run['file_bytes'] / 2**20:,.0f} MiB file, {run['samples']:,} samples, {run['seconds']:.2f} s"
+        results[f"{key}_seconds"] = round(run["seconds"], 3)
+        if run["traced_peak_bytes"] is not None:
+            results[f"{key}_peak_mib"] = round(run["traced_peak_bytes"] / 2**20, 2)
+            rows.append((f"{key}: tracemalloc peak", f"{run['traced_peak_bytes'] / 2**20:.2f} MiB ({size})"))
+            continue
+        results[f"{key}_peak_rss_mib"] = round(run["peak_rss_kib"] / 1024, 1)
+        results[f"{key}_peak_rss_growth_mib"] = round(run["peak_rss_growth_kib"] / 1024, 2)
+        rows.append((f"{key}: peak RSS (growth)", f"{run['peak_rss_kib'] / 1024:.1f} MiB "
+                     f"(+{run['peak_rss_growth_kib'] / 1024:.1f} MiB while reading; {size})"))
     results["python"] = sys.version.split()[0]
 
     width = max(len(name) for name, _ in rows)

@@ -4,6 +4,7 @@ fuzzing, the Unity -> Blender frame conversion, and real loopback UDP."""
 from __future__ import annotations
 
 import math
+import time
 import random
 import socket
 import struct
@@ -16,7 +17,7 @@ from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_message import OscMessage as PyOscMessage
 
 from demoblend_addon.devices import osc
-from demoblend_addon.devices.sample import FLAG_UNTRACKED, Kind
+from demoblend_addon.devices.sample import FLAG_STALE, FLAG_UNTRACKED, Kind
 from demoblend_addon.devices.source import DeviceClock, SourceState
 from demoblend_addon.devices.vmc import (
     DEFAULT_ADDRESS, DEFAULT_PORT, VMCSource, VmcDecoder, parse_vmc_packet, unity_to_blender_position,
@@ -376,3 +377,95 @@ def test_set_mapping_applies_to_new_samples(vmc_source, wait_until):
         assert wait_until(lambda: vmc_source.stats.received == 1)
     assert vmc_source.drain()[0].channel == "spine"
     assert vmc_source.settings()["mapping"] == {"Head": "spine"}
+
+
+# ----- untrusted values: hostile datagrams from another socket -------------------------------
+NAN, INF = float("nan"), float("inf")
+
+
+def tracker(serial, pos, quat_xyzw=(0.0, 0.0, 0.0, 1.0)):
+    return osc.encode_message("/VMC/Ext/Tra/Pos", serial, *map(float, pos), *map(float, quat_xyzw))
+
+
+def test_a_non_finite_device_time_never_stops_the_source(vmc_source, wait_until):
+    assert wait_until(lambda: vmc_source.bound_port is not None)
+    address = ("127.0.0.1", vmc_source.bound_port)
+    with sender() as sock:
+        for t in (NAN, INF, -INF, 1e38, 12.0):
+            sock.sendto(osc.encode_bundle([osc.encode_message("/VMC/Ext/T", t), tracker("LHR-1", (0, 1, 0))]),
+                        address)
+        assert wait_until(lambda: vmc_source.stats.received == 5)
+    assert vmc_source.running and vmc_source.state in (SourceState.STREAMING, SourceState.STALE)
+    assert vmc_source.last_error is None and vmc_source.stats.reader_failures == 0
+    samples = vmc_source.drain()
+    assert [s.t_device for s in samples] == [None, None, None, None, 12.0]  # bad times dropped, poses kept
+    assert vmc_source.stats.malformed == 4
+
+
+def test_nan_zero_and_absurd_poses_are_flagged_untracked_and_counted(vmc_source, wait_until):
+    assert wait_until(lambda: vmc_source.bound_port is not None)
+    address = ("127.0.0.1", vmc_source.bound_port)
+    hostile = [tracker("LHR-1", (NAN, 1, 0)), tracker("LHR-1", (0, 1, 0), (0, 0, 0, 0)),
+               tracker("LHR-1", (0, 1, 0), (NAN, 0, 0, 1)), tracker("LHR-1", (2e4, 1, 0)),
+               tracker("LHR-1", (0, 1, 0), (0, 0, 0, 3.0)), tracker("LHR-1", (0, 3.4e38, 0))]
+    with sender() as sock:
+        sock.sendto(tracker("LHR-1", (0, 1, 0)), address)
+        for packet in hostile:
+            sock.sendto(packet, address)
+        sock.sendto(tracker("LHR-2", (0, 0, 0), (0, 0, 0, 0)), address)  # never a good value: dropped
+        sock.sendto(tracker("LHR-1", (0, 2, 0)), address)
+        assert wait_until(lambda: vmc_source.stats.rejected_values == 7 and vmc_source.stats.received == 8)
+    samples = [s for s in vmc_source.drain() if not s.flags & FLAG_STALE]
+    good = (0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
+    assert [(s.channel, s.data, s.flags) for s in samples] == (
+        [("tracker:LHR-1", good, 0)] + [("tracker:LHR-1", good, FLAG_UNTRACKED)] * 6
+        + [("tracker:LHR-1", (0.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0), 0)])
+    assert all(math.isfinite(v) for s in samples for v in s.data)
+    assert vmc_source.flagged_channels["tracker:LHR-1"].rejected == 6
+    assert "quaternion norm 0" in vmc_source.flagged_channels["tracker:LHR-2"].reason
+    assert vmc_source.running and vmc_source.last_error is None
+
+
+def test_a_nan_bone_never_poisons_the_bones_chained_below_it():
+    decoder = VmcDecoder(bone_space="world")
+    decoder.decode(osc.encode_bundle([bone("Hips", (0, 1, 0), (0, 0, 0, 1)),
+                                      bone("Spine", (0, 0.1, 0), (0, 0, 0, 1))]), 0)
+    samples = decoder.decode(osc.encode_bundle([bone("Hips", (NAN, 1, 0), (0, 0, 0, 1)),
+                                                bone("Spine", (0, 0.2, 0), (0, 0, 0, 1))]), 1)
+    by_channel = {s.channel: s for s in samples}
+    assert by_channel["bone:Spine"].data[:3] == pytest.approx((0.0, 0.0, 1.2))  # chained on the last good hips
+    assert math.isnan(by_channel["spine"].data[0])  # the hips as sent: the source refuses and flags it
+    assert decoder.poses_refused == 1
+    zero_root = decoder.decode(osc.encode_message("/VMC/Ext/Root/Pos", "root", *(0.0,) * 7), 2)
+    assert decoder.poses_refused == 2 and len(zero_root) == 1  # passed on as sent: the source refuses it
+    (spine,) = [s for s in decoder.decode(bone("Spine", (0, 0.2, 0), (0, 0, 0, 1)), 3) if s.channel == "bone:Spine"]
+    assert spine.data[:3] == pytest.approx((0.0, 0.0, 1.2))  # the zero root was not stored
+
+
+def test_ok_bundled_with_the_poses_applies_to_them_in_the_same_bundle():
+    decoder = VmcDecoder()
+    lost = decoder.decode(osc.encode_bundle([VMC_VECTOR, osc.encode_message("/VMC/Ext/OK", 1, 3, 1, 0)]), 0)
+    assert [s.flags & FLAG_UNTRACKED for s in lost] == [FLAG_UNTRACKED]  # not one packet late
+    found = decoder.decode(osc.encode_bundle([VMC_VECTOR, osc.encode_message("/VMC/Ext/OK", 1, 3, 1, 1)]), 1)
+    assert [s.flags & FLAG_UNTRACKED for s in found] == [0]
+    still = decoder.decode(VMC_VECTOR, 2)  # the status holds until the sender changes it
+    assert [s.flags for s in still] == [0]
+
+
+def test_one_silent_tracker_among_live_ones_is_held_and_flagged(vmc_source, wait_until):
+    assert wait_until(lambda: vmc_source.bound_port is not None)
+    address = ("127.0.0.1", vmc_source.bound_port)
+    with sender() as sock:
+        for _ in range(10):
+            sock.sendto(osc.encode_bundle([tracker("A", (0, 1, 0)), tracker("B", (1, 1, 0))]), address)
+            time.sleep(0.01)
+        deadline = time.monotonic() + 5.0
+        while "tracker:B" not in vmc_source.stale_channels and time.monotonic() < deadline:
+            sock.sendto(tracker("A", (0, 1, 0)), address)  # B went silent (battery, occlusion)
+            time.sleep(0.01)
+        assert "tracker:B" in vmc_source.stale_channels
+        assert vmc_source.state == SourceState.STREAMING
+        held = [s for s in vmc_source.drain() if s.flags & FLAG_STALE and s.channel == "tracker:B"]
+        assert len(held) == 1 and held[0].data == (-1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
+        sock.sendto(osc.encode_bundle([tracker("A", (0, 1, 0)), tracker("B", (1, 1, 0))]), address)
+        assert wait_until(lambda: "tracker:B" not in vmc_source.stale_channels)

@@ -151,3 +151,38 @@ def test_describe_for_take_headers(tmp_path):
     path = make_take(tmp_path / "desc.dbtake", count=2)
     description = ReplaySource(path, speed=None).describe()
     assert description["type"] == "replay" and description["settings"]["speed"] is None
+
+
+def test_a_damaged_take_plays_what_is_intact_and_reports_the_damage_once(tmp_path):
+    from demoblend_addon.devices.takefile import DamageKind
+    path = make_take(tmp_path / "d.dbtake")
+    data = bytearray(path.read_bytes())
+    whole = read_take(path).samples
+    data[len(data) // 2] ^= 0xFF  # one flipped byte in the middle ...
+    path.write_bytes(bytes(data[:-40]))  # ... and cut inside a record, as a crash leaves it
+    src = ReplaySource(path, speed=None)
+    src.open()
+    src.start()
+    try:
+        got, _ = collect(src, lambda g: src.finished)
+    finally:
+        src.close()
+    kinds = [d.kind for d in src.damage]
+    assert kinds[0] in (DamageKind.CRC_MISMATCH, DamageKind.BAD_LENGTH) and kinds[-1] == DamageKind.TRUNCATED
+    plain = [(s.channel, s.data) for s in whole]
+    assert len(got) >= len(whole) - 3  # the flipped record and the cut one, nothing else
+    assert all((s.channel, s.data) in plain for s in got)
+    (failure,) = src.pop_failures()
+    assert failure.phase == "take_damage" and str(path) in failure.reason and failure.retrying
+    assert src.pop_failures() == []
+
+
+def test_a_fifo_or_a_directory_is_refused_in_open_with_what_it_is(tmp_path):
+    import os
+    from demoblend_addon.devices.takefile import TakeFileTypeError
+    fifo = tmp_path / "live.dbtake"
+    os.mkfifo(fifo)
+    with pytest.raises(TakeFileTypeError, match="is a named pipe"):
+        ReplaySource(fifo).open()
+    with pytest.raises(TakeFileTypeError, match="is a directory"):
+        ReplaySource(tmp_path).open()

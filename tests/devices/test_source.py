@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from demoblend_addon.devices.sample import FLAG_STALE, Kind, Sample
+from demoblend_addon.devices.sample import FLAG_STALE, FLAG_UNTRACKED, Kind, Sample
 from demoblend_addon.devices.source import (
     DeviceClock, FatalSourceError, SequenceCounter, Source, SourceState, ThreadedSource, TransportLost,
     Unwrapper, sequence_gap,
@@ -443,6 +443,73 @@ def test_unexpected_exception_is_an_error_then_retried(server, wait_until):
         assert src.stats.reconnects == 1
 
 
+def test_a_reader_that_fails_again_and_again_is_restarted_and_reported_once(server, wait_until):
+    src = LineSource(server.port)
+    with src:
+        for expected_hellos in (1, 2, 3):
+            assert wait_until(lambda: server.hellos == expected_hellos)
+            assert wait_until(lambda: server.current is not None)
+            server.push("raise 1\n")  # the same parser bug, three connections in a row
+        assert wait_until(lambda: server.hellos == 4)
+        assert wait_until(lambda: server.current is not None and src.state == SourceState.STALE)
+        server.push("head 2\n")
+        assert wait_until(lambda: src.stats.received == 1)  # the source went on after every failure
+        failures = src.pop_failures()
+        assert [(f.source, f.phase, f.exception, f.reason, f.retrying) for f in failures] == [
+            ("line", "reader", "ValueError", "parser bug", True)]  # once, not three times
+        assert src.last_error.repeats == 3 and src.stats.reader_failures == 3
+        assert src.pop_failures() == []
+    assert src.last_error.phase == "reader"  # kept after recovery, for the session to show
+
+
+def test_non_finite_and_absurd_values_are_refused_counted_and_the_channel_flagged(server, wait_until):
+    src = LineSource(server.port)
+    with src:
+        assert wait_until(lambda: server.current is not None)
+        server.push("hand.R 1.5\nhand.R nan\nhand.R inf\nhand.R -1e300\nhead -inf\nhand.R 2.5\n")
+        assert wait_until(lambda: src.stats.received == 5)
+        got = src.drain()
+        assert src.running and src.state == SourceState.STREAMING
+    # each bad hand.R value is replaced by the last good one, flagged untracked; head had none
+    assert [(s.channel, s.data, s.flags) for s in got if not s.flags & FLAG_STALE] == [
+        ("hand.R", (1.5,), 0), ("hand.R", (1.5,), FLAG_UNTRACKED), ("hand.R", (1.5,), FLAG_UNTRACKED),
+        ("hand.R", (1.5,), FLAG_UNTRACKED), ("hand.R", (2.5,), 0)]
+    assert src.stats.rejected_values == 4 and src.stats.malformed == 4
+    flags = src.flagged_channels
+    assert set(flags) == {"hand.R", "head"}
+    assert flags["hand.R"].rejected == 3 and "beyond" in flags["hand.R"].reason
+    assert flags["head"].rejected == 1 and "non-finite" in flags["head"].reason
+    assert src.last_error is None  # bad values are not failures: nothing stopped
+
+
+def test_one_silent_channel_among_live_ones_is_held_and_flagged(server, wait_until):
+    src = LineSource(server.port)  # expected period 20 ms: a channel is held after 60 ms of silence
+    with src:
+        assert wait_until(lambda: server.current is not None)
+        server.push("a 1\nb 1\n")
+        assert wait_until(lambda: src.stats.received == 2)
+        deadline = time.monotonic() + 5.0
+        while "b" not in src.stale_channels and time.monotonic() < deadline:
+            server.push("a 1\n")  # a stays live, b is silent
+            time.sleep(0.01)
+        assert src.stale_channels and "b" in src.stale_channels
+        assert src.state == SourceState.STREAMING  # the source as a whole is live
+        held = [s for s in src.drain() if s.flags & FLAG_STALE and s.channel == "b"]
+        assert len(held) == 1 and held[0].data == (1.0,)  # held once, with its last value
+        assert src.stats.channel_stale_events >= 1 and src.stats.stale_events == 0
+        server.push("a 1\nb 2\n")
+        assert wait_until(lambda: "b" not in src.stale_channels)
+
+
+def test_device_clock_ignores_unusable_device_times():
+    clock = DeviceClock()
+    assert clock.to_host_ns(1.0, 5_000_000_000) == 5_000_000_000
+    for bad in (float("nan"), float("inf"), -float("inf"), 1e300):
+        assert clock.to_host_ns(bad, 6_000_000_000) == 6_000_000_000
+    assert clock.refused == 4
+    assert clock.to_host_ns(2.0, 6_000_000_000) == 6_000_000_000  # the mapping is untouched
+
+
 def test_fatal_error_stops_without_retry(server, wait_until):
     src = LineSource(server.port)
     src.open()
@@ -628,3 +695,18 @@ def test_device_layer_imports_without_bpy_or_mathutils():
     root = pathlib.Path(__file__).resolve().parents[2]
     result = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
+
+
+def test_a_connection_that_worked_for_a_while_resets_the_back_off_and_the_repeats(server, wait_until):
+    src = LineSource(server.port)
+    src.stable_connection_s = 0.2
+    with src:
+        for round_ in range(2):
+            assert wait_until(lambda: server.hellos == round_ + 1 and server.current is not None)
+            server.push("head 1\n")
+            assert wait_until(lambda: src.stats.received == round_ + 1)
+            time.sleep(0.3)  # streamed for longer than stable_connection_s
+            server.drop()
+        assert wait_until(lambda: server.hellos == 3)
+    assert src.backoffs[:2] == [0.01, 0.01]  # afresh after each working connection
+    assert [f.phase for f in src.pop_failures()] == ["lost", "lost"]  # each loss is news

@@ -202,49 +202,71 @@ def test_bad_device_names(spec):
 
 
 # ----- a small VRPN server on loopback --------------------------------------------------------
-class FakeVrpnServer:
-    """Accepts clients; answers the cookie, describes itself with ids that change per
-    connection, then streams Pos_Quat messages for two sensors until told to drop."""
+class ScriptedVrpnServer:
+    """Loopback server: answers the cookie, then runs ``script(conn, number)`` for each
+    connection (numbered from 1, each in its own thread); the connection closes when the
+    script returns."""
 
-    def __init__(self, cookie: bytes = b"vrpn: ver. 07.35  0".ljust(24, b"\0")) -> None:
+    def __init__(self, script, cookie: bytes = COOKIE) -> None:
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.listener.settimeout(0.05)
         self.port = self.listener.getsockname()[1]
+        self.script = script
         self.cookie = cookie
         self.client_cookies: list[bytes] = []
-        self.client_bytes = bytearray()
         self.connections = 0
-        self.send_disconnect = False
-        self._drop = threading.Event()
-        self._stop = threading.Event()
+        self.sessions: list[threading.Thread] = []
+        self.stop = threading.Event()
         self.thread = threading.Thread(target=self._serve, name="test-vrpn-server")
         self.thread.start()
 
-    def drop(self) -> None:
-        self._drop.set()
-
-    def close(self) -> None:
-        self._stop.set()
-        self.thread.join(5)
-        self.listener.close()
-
     def _serve(self) -> None:
-        while not self._stop.is_set():
+        while not self.stop.is_set():
             try:
                 conn, _ = self.listener.accept()
             except socket.timeout:
                 continue
-            with conn:
-                self._session(conn)
+            self.connections += 1
+            session = threading.Thread(target=self._session, args=(conn, self.connections),
+                                       name="test-vrpn-server-session")
+            self.sessions.append(session)
+            session.start()
 
-    def _session(self, conn: socket.socket) -> None:
-        conn.settimeout(1.0)
-        self.connections += 1
-        tracker_id = 1 + self.connections  # the server's choice, different every time
-        pos_quat_id = 3 + 2 * self.connections
+    def _session(self, conn: socket.socket, number: int) -> None:
+        with conn:
+            try:
+                conn.settimeout(2.0)
+                self.client_cookies.append(conn.recv(24))
+                conn.sendall(self.cookie)
+                self.script(conn, number)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10)
+        for session in self.sessions:
+            session.join(10)
+        self.listener.close()
+
+
+class FakeVrpnServer(ScriptedVrpnServer):
+    """Describes itself with ids that change per connection, then streams Pos_Quat messages
+    for two sensors until told to drop."""
+
+    def __init__(self, cookie: bytes = b"vrpn: ver. 07.35  0".ljust(24, b"\0")) -> None:
+        self.client_bytes = bytearray()
+        self.send_disconnect = False
+        self._drop = threading.Event()
+        super().__init__(self._stream, cookie)
+
+    def drop(self) -> None:
+        self._drop.set()
+
+    def _stream(self, conn: socket.socket, number: int) -> None:
+        tracker_id = 1 + number  # the server's choice, different every time
+        pos_quat_id = 3 + 2 * number
         try:
-            self.client_cookies.append(conn.recv(24))
-            conn.sendall(self.cookie)
             if not self.cookie.startswith(b"vrpn: ver. 07"):
                 time.sleep(0.2)
                 return
@@ -253,7 +275,7 @@ class FakeVrpnServer:
                          + encode_description(pos_quat_id, TYPE_DESCRIPTION, "vrpn_Tracker Pos_Quat"))
             conn.settimeout(0.0)
             frame = 0
-            while not self._stop.is_set() and not self._drop.is_set():
+            while not self.stop.is_set() and not self._drop.is_set():
                 now = time.time()
                 sec, usec = int(now), int((now % 1) * 1e6)
                 chunk = b"".join(
@@ -271,8 +293,6 @@ class FakeVrpnServer:
                     pass
                 frame += 1
                 time.sleep(0.01)
-        except OSError:
-            pass
         finally:
             self._drop.clear()
 
@@ -356,3 +376,120 @@ def test_settings_for_take_headers():
     assert src.describe()["settings"] == {"device": "Tracker0@localhost", "sensor_map": {"0": "spine"},
                                           "up_axis": "y", "use_device_clock": True}
     assert POS_QUAT.size == 64
+
+
+# ----- hostile and broken servers ------------------------------------------------------------
+def describe_tracker0(tracker_id: int = 1, pos_quat_id: int = 4) -> bytes:
+    return (encode_description(0, SENDER_DESCRIPTION, "VRPN Control")
+            + encode_description(tracker_id, SENDER_DESCRIPTION, "Tracker0")
+            + encode_description(pos_quat_id, TYPE_DESCRIPTION, "vrpn_Tracker Pos_Quat"))
+
+
+def pos_quat_message(sensor: int = 0, position=(0.1, 0.2, 1.0), quat_xyzw=(0.0, 0.0, 0.0, 1.0)) -> bytes:
+    return encode_message(1, 4, encode_pos_quat(sensor, position, quat_xyzw), sec=int(time.time()))
+
+
+@pytest.fixture
+def scripted():
+    servers = []
+
+    def start(script):
+        servers.append(ScriptedVrpnServer(script))
+        return servers[-1]
+
+    yield start
+    for server in servers:
+        server.close()
+
+
+class RecordingVRPNSource(VRPNSource):
+    """Records the back-off sequence (tests only)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.backoffs: list[float] = []
+
+    def _wait_backoff(self, seconds: float) -> None:
+        self.backoffs.append(seconds)
+        super()._wait_backoff(seconds)
+
+
+def test_a_server_sending_400_huge_names_keeps_the_tables_and_memory_bounded(scripted, wait_until):
+    import resource
+    from demoblend_addon.devices.vrpn import MAX_DESCRIPTIONS, MAX_MESSAGE, MAX_NAME_LENGTH
+    huge = "x" * (256 << 10)
+
+    def script(conn, number):
+        for i in range(400):
+            conn.sendall(encode_description(100 + i, SENDER_DESCRIPTION, huge + str(i)))
+        for i in range(2 * MAX_DESCRIPTIONS):  # and many short distinct names, filling the tables
+            conn.sendall(encode_description(1000 + i, TYPE_DESCRIPTION, f"type{i}")
+                         + encode_description(5000 + i, SENDER_DESCRIPTION, f"sender{i}"))
+        conn.sendall(describe_tracker0())
+        while not server.stop.is_set():
+            conn.sendall(pos_quat_message())
+            time.sleep(0.01)
+
+    server = scripted(script)
+    src = make_source(server.port)
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with src:
+        assert wait_until(lambda: src.stats.received >= 5, timeout_s=60.0)
+        decoder = src.decoder
+        assert len(decoder.senders) <= MAX_DESCRIPTIONS and len(decoder.types) <= MAX_DESCRIPTIONS
+        assert max(map(len, decoder.senders.values())) <= MAX_NAME_LENGTH
+        assert decoder.descriptions_refused >= 400 + 2 * MAX_DESCRIPTIONS
+        assert len(decoder.senders) == len(decoder.types) == MAX_DESCRIPTIONS  # full, yet Tracker0 streams
+        assert len(src._parser._buffer) <= MAX_MESSAGE
+    grown_mib = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before) / 1024  # KiB on Linux
+    assert grown_mib < 64, grown_mib  # 100 MiB of names went by; at most a few messages' worth stayed
+    assert server.connections == 1  # not a framing error: the same connection streams on
+
+
+def test_a_connection_that_dies_after_partial_data_backs_off_like_any_other(scripted, wait_until):
+    def script(conn, number):
+        conn.sendall(describe_tracker0() + pos_quat_message())
+        time.sleep(0.02)
+        conn.sendall(pos_quat_message()[:30])  # half a message, then the server dies
+
+    server = scripted(script)
+    src = RecordingVRPNSource(f"Tracker0@127.0.0.1:{server.port}")
+    src.backoff_initial_s, src.backoff_max_s = 0.01, 0.08
+    src.stable_connection_s = 5.0  # no connection here lasts that long, however slow the machine
+    with src:
+        assert wait_until(lambda: len(src.backoffs) >= 5, timeout_s=10.0)
+    assert src.backoffs[:5] == [0.01, 0.02, 0.04, 0.08, 0.08]  # doubling, not restarting at each sample
+    assert src.stats.received >= 4
+    assert [f.phase for f in src.pop_failures()] == ["lost"]  # reported once
+
+
+def test_a_stream_stale_for_seconds_reconnects(scripted, wait_until):
+    def script(conn, number):
+        conn.sendall(describe_tracker0())
+        for _ in range(5):
+            conn.sendall(pos_quat_message())
+            time.sleep(0.01)
+        server.stop.wait(5.0)  # then hangs with the socket open: no close, no data
+
+    server = scripted(script)
+    src = make_source(server.port)
+    src.stale_reconnect_s = 0.3
+    with src:
+        assert wait_until(lambda: src.stats.reconnects >= 1, timeout_s=5.0)
+        assert src.stats.received >= 5
+        failure = src.last_error
+        assert failure.phase == "lost" and "no tracker data" in failure.reason and failure.retrying
+
+
+def test_a_tracker_name_the_server_never_serves_is_reported_with_the_names_it_describes(
+        vrpn_server, wait_until):
+    src = VRPNSource(f"Tracker9@127.0.0.1:{vrpn_server.port}")
+    src.not_served_after_s = 0.3
+    with src:
+        assert wait_until(lambda: src.last_error is not None)
+        (failure,) = src.pop_failures()
+        assert failure.phase == "not_served" and failure.exception == "TrackerNotServed"
+        assert "'Tracker9'" in failure.reason and "'Tracker0'" in failure.reason and "'VRPN Control'" in failure.reason
+        assert "Tracker0" in src.state_reason and src.state == SourceState.STALE
+        time.sleep(0.5)
+        assert src.pop_failures() == [] and src.stats.reconnects == 0  # once, and the connection stays
