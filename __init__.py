@@ -20,7 +20,11 @@ import bpy  # noqa: E402,F401  (its presence in globals() marks a reload, above)
 
 from .demoblend_addon import bone_map, capture, capture_props, properties, versioning  # noqa: E402
 from .demoblend_addon.registration import register_modules_factory  # noqa: E402
+from .demoblend_addon import training  # noqa: E402
+from .demoblend_addon import preferences  # noqa: E402
+from .demoblend_addon.clusters import controller as cluster_controller  # noqa: E402
 from . import operators, panels  # noqa: E402
 
 register, unregister = register_modules_factory(
-    (properties, bone_map, capture_props, versioning, capture, operators, panels))
+    (properties, bone_map, capture_props, versioning, capture, training, cluster_controller, preferences, operators,
+     panels))
