@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from ..solver import quat
+from ..solver.errors import SolverError
 
 #: name of the pose marker that holds an example's parameterization frame
 PARAM_MARKER = "param"
@@ -29,8 +30,9 @@ PARAM_MARKER = "param"
 PROP_PREFIX = "demoblend_"
 
 
-class ActionError(ValueError):
-    """An Action edit that would break the rules above (the message says why)."""
+class ActionError(SolverError):
+    """An Action edit or write that would break the rules above (the message says why; a
+    domain error, so operators and the live session report it as written)."""
 
 
 # ---------------------------------------------------------------------------------------

@@ -39,6 +39,11 @@ class DemoBlendSceneSettings(bpy.types.PropertyGroup):
         update=_active_cluster_changed)
     phase: bpy.props.EnumProperty(name="Phase", description="Modeling (examples) or training (bakes)",
                                   items=PHASE_ITEMS, default="MODELING")
+    timeline_mirror_owned: bpy.props.BoolProperty(
+        name="Timeline Mirror Is DemoBlend's",
+        description="The Timeline marker named 'param' was made by DemoBlend to mirror the active "
+                    "example's mark (a marker of that name made by the user is never moved or removed)",
+        default=False, options={"HIDDEN"})
 
 
 classes = (DemoBlendSceneSettings,)

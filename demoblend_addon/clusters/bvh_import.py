@@ -57,9 +57,20 @@ def import_bvh_examples(context, cluster, filepaths, *, global_scale=1.0, rotate
     return new_actions
 
 
+def _bvh_importer_enabled():
+    try:
+        bpy.ops.import_anim.bvh.get_rna_type()
+    except (AttributeError, KeyError):
+        return False
+    return True
+
+
 def _import_one(context, path, global_scale, rotate_mode):
     if not os.path.isfile(path):
         raise model.ClusterError(f"there is no BVH file '{path}'")
+    if not _bvh_importer_enabled():
+        raise model.ClusterError("Blender's BVH importer is not enabled: enable the 'BVH format' add-on "
+                                 "(Preferences > Add-ons) and import again")
     before = set(bpy.data.objects)
     try:
         bpy.ops.import_anim.bvh(filepath=path, global_scale=global_scale, rotate_mode=rotate_mode,

@@ -5,7 +5,8 @@ truth, `actions.py`). The Action Editor shows and drags pose markers of the Acti
 assigned to the active object, so showing an example means assigning its Action to the
 cluster's armature and turning "Show Pose Markers" on in the open Action Editors. The
 Timeline only shows scene markers, so the scene marker `MIRROR_MARKER` mirrors the
-active example's mark there. `sync` keeps the two equal: the one that moved since the last
+active example's mark there (only a marker DemoBlend made itself, flagged on the scene:
+a user's own marker of that name is left alone, and then the Timeline shows no mirror). `sync` keeps the two equal: the one that moved since the last
 sync wins; a Timeline drag outside the trim is refused and snaps back. A marker drag
 reaches no depsgraph handler, so a light UI timer (`watch_markers`) runs it, as do
 depsgraph updates and every mark edit. Everything here is O(1) per call.
@@ -67,7 +68,7 @@ def sync(scene):
     if scene.library is not None:
         return None
     action = model.active_action(scene)
-    mirror = scene.timeline_markers.get(MIRROR_MARKER)
+    mirror = _mirror(scene)
     if action is None:
         if mirror is not None and scene.name_full in _shown:
             _remove_mirror(scene)
@@ -87,22 +88,34 @@ def sync(scene):
     return marked
 
 
+def _mirror(scene):
+    """The Timeline mirror, if DemoBlend made it (None: there is none, or the user owns the name)."""
+    marker = scene.timeline_markers.get(MIRROR_MARKER)
+    if marker is None and scene.demoblend.timeline_mirror_owned:
+        scene.demoblend.timeline_mirror_owned = False  # deleted by the user
+    return marker if scene.demoblend.timeline_mirror_owned else None
+
+
 def _put_mirror(scene, action, frame):
     if frame is None:
         _remove_mirror(scene)
         return
-    mirror = scene.timeline_markers.get(MIRROR_MARKER)
+    mirror = _mirror(scene)
     if mirror is None:
+        if scene.timeline_markers.get(MIRROR_MARKER) is not None:
+            return  # the user's own marker of that name: never moved
         mirror = scene.timeline_markers.new(MIRROR_MARKER, frame=frame)
+        scene.demoblend.timeline_mirror_owned = True
     elif mirror.frame != frame:
         mirror.frame = frame
     _shown[scene.name_full] = (action.name_full, frame)
 
 
 def _remove_mirror(scene):
-    mirror = scene.timeline_markers.get(MIRROR_MARKER)
+    mirror = _mirror(scene)
     if mirror is not None:
         scene.timeline_markers.remove(mirror)
+        scene.demoblend.timeline_mirror_owned = False
     _shown.pop(scene.name_full, None)
 
 

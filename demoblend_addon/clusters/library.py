@@ -117,7 +117,9 @@ def _checked_blend_path(filepath):
 def export_cluster(cluster, filepath):
     """Write `cluster` into the library `filepath`; returns (catalog UUID, Actions written).
 
-    Refused (ClusterError, nothing written): no example Actions, the open file's own path.
+    Refused (ClusterError, nothing written): no armature (a library cluster brings its
+    character, or its examples could not be imported back), no example Actions, the open
+    file's own path.
     """
     filepath = _checked_blend_path(filepath)
     if bpy.data.filepath and os.path.abspath(bpy.data.filepath) == filepath:
@@ -126,6 +128,8 @@ def export_cluster(cluster, filepath):
                if action is not None]
     if not present:
         raise model.ClusterError(f"cluster '{cluster.name}' has no example Actions to export")
+    if cluster.armature is None:
+        raise model.ClusterError(f"cluster '{cluster.name}' has no armature: set its character before exporting")
     directory = os.path.dirname(filepath)
     os.makedirs(directory, exist_ok=True)
     catalog_id = ensure_catalog(directory, cluster.name)

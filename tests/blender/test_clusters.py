@@ -17,8 +17,7 @@ import bpy
 import ui_layout
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-_SHIPPED = ROOT / "tests" / "data" / "pn-gestures"
-PN_DIR = _SHIPPED if (_SHIPPED / "phases.json").exists() else pathlib.Path("/work/shared/data/pn-gestures")
+PN_DIR = ROOT / "tests" / "data" / "pn-gestures"
 PHASES = json.loads((PN_DIR / "phases.json").read_text())
 FILES = sorted(PHASES)
 FEW = ["pointcenter2.bvh", "pointleft2.bvh", "pointright2.bvh"]
@@ -215,6 +214,18 @@ def test_the_active_example_is_shown_and_dragging_either_marker_updates_the_othe
     assert pn_cluster.active_example_index == 0  # wraps
     assert bpy.ops.demoblend.example_step(direction="PREVIOUS") == {"FINISHED"}
     assert pn_cluster.active_example_index == 2
+
+
+def test_a_users_own_timeline_marker_named_param_is_never_moved_or_removed(mods, sample_rig):
+    scene = bpy.context.scene
+    own = scene.timeline_markers.new("param", frame=7)
+    import_pn(FEW[:2])
+    cluster = scene.demoblend.clusters[CLUSTER]
+    mark_at_emphasis(cluster, FEW[:2])
+    cluster.active_example_index = 0
+    assert bpy.ops.demoblend.cluster_remove(cluster=CLUSTER) == {"FINISHED"}
+    assert [(m.name, m.frame) for m in scene.timeline_markers] == [("param", 7)]
+    assert scene.timeline_markers["param"] == own and not scene.demoblend.timeline_mirror_owned
 
 
 def test_replay_in_background_plays_the_trim_once_and_puts_the_frame_back(mods, pn_cluster):
@@ -498,6 +509,24 @@ def test_bad_input_gives_its_message_and_changes_nothing(mods, pn_cluster, sampl
         bpy.ops.demoblend.examples_import_bvh(directory=str(tmp_path), files=[{"name": "broken.bvh"}],
                                               cluster="New from broken")
     assert snapshot(scene) == before and "New from broken" not in scene.demoblend.clusters
+
+    # Blender's BVH importer switched off: said so, nothing imported
+    import addon_utils
+
+    addon_utils.disable("io_anim_bvh", default_set=False)
+    try:
+        with pytest.raises(RuntimeError, match="BVH importer is not enabled"):
+            bpy.ops.demoblend.examples_import_bvh(directory=str(tmp_path), files=[{"name": "pointhere2.bvh"}])
+    finally:
+        addon_utils.enable("io_anim_bvh", default_set=False)
+    assert snapshot(scene) == before
+
+    # a cluster without its character cannot go to a library (it could not come back)
+    armature, pn_cluster.armature = pn_cluster.armature, None
+    with pytest.raises(RuntimeError, match="has no armature: set its character before exporting"):
+        bpy.ops.demoblend.cluster_export_library(filepath=str(tmp_path / "orphan.blend"), cluster=CLUSTER)
+    assert not (tmp_path / "orphan.blend").exists()
+    pn_cluster.armature = armature
 
 
 def test_an_action_of_the_armature_is_added_as_an_example(mods, pn_cluster):
