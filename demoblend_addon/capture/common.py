@@ -20,7 +20,7 @@ from .. import bone_map as bone_maps
 from ..devices.sample import Kind
 from ..devices.takefile import TakeFormatError, read_take
 from ..mapping_adapter import TRACKERS, VEST, Mapping, detect_kind
-from ..rig import RigBridge
+from ..rig_targets import capture_rig
 
 #: the extension's own package (`bl_ext.<repo>.demoblend`), for extension_path_user
 ROOT_PACKAGE = __package__.rsplit(".", 2)[0]
@@ -152,9 +152,11 @@ def armature_bone_map(obj):
 
 
 def mapping_for(obj, kind=TRACKERS, position_part=None, tracker_point_offsets=None, *, bridge=None, bone_map=None):
-    """The `Mapping` of armature `obj` (uncalibrated), of flavour `kind`."""
-    skeleton = (bridge or RigBridge(obj)).skeleton
-    return Mapping(skeleton, bone_map or armature_bone_map(obj), kind, None, obj.data.demoblend_bone_map.rest_pose,
+    """The `Mapping` of armature `obj` (uncalibrated), of flavour `kind`, on its role tree
+    (`bridge`: the session's `rig_targets.CaptureRig`, else one is built)."""
+    bone_map = bone_map or armature_bone_map(obj)
+    skeleton = (bridge or capture_rig(obj, bone_map)).skeleton
+    return Mapping(skeleton, bone_map, kind, None, obj.data.demoblend_bone_map.rest_pose,
                    position_part, tracker_point_offsets)
 
 

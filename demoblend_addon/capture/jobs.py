@@ -82,16 +82,30 @@ class StreamJob(ModalJob):
 
 class CountdownJob(ModalJob):
     """Counts `seconds` down in the area header, then the running session calibrates from
-    the half second after it (its next pumps finish the calibration)."""
+    the half second after it (its next pumps finish the calibration).
+
+    The count is on the clock, not on the steps: Blender hands every window timer's TIMER
+    event to every modal handler, so while the stream's 120 Hz timer runs, steps come far
+    more often than this job's own timer period.
+    """
 
     timer_step_s = 0.1
     blocking_pause_s = 0.1
 
     def __init__(self, seconds):
-        self.left = float(seconds)
+        self.seconds = float(seconds)
+        self._deadline = None
         self._cancelled = False
         self._done = False
         self._messages = []
+
+    def start(self, context):
+        self._deadline = time.monotonic() + self.seconds
+
+    @property
+    def left(self):
+        """Seconds still to count (the whole count before the job starts)."""
+        return self.seconds if self._deadline is None else max(self._deadline - time.monotonic(), 0.0)
 
     def step(self, context):
         if self._cancelled:
@@ -102,8 +116,9 @@ class CountdownJob(ModalJob):
             self._cancelled = True
             self._messages.append(("ERROR", "The stream stopped during the countdown"))
             return True
-        self.left -= self.timer_step_s  # one timer period per step
-        if self.left > 1e-6:
+        if self._deadline is None:
+            self.start(context)
+        if self.left > 0.0:
             return False
         session.request_calibration(window=COUNTDOWN_WINDOW, origin="the Calibrate countdown")
         self._done = True

@@ -19,6 +19,9 @@ import bpy
 
 from .. import commands
 from .. import recording as rec
+from ..clusters import model as cluster_model
+from ..clusters import takes as cluster_takes
+from ..devices.checks import sample_problem
 from ..devices.glove import FingerCalibration
 from ..devices.replay import ReplaySource
 from ..devices.sample import FLAG_UNCALIBRATED, Kind
@@ -26,7 +29,7 @@ from ..mapping_adapter import FINGER_CHANNELS, VEST
 from ..modal_runner import run_blocking
 from ..rig import RigBridge
 from . import registry
-from .calibration_store import save_calibration, stored_gloves_or_empty, stored_or_none
+from .calibration_store import measure_calibration, save_calibration, stored_calibration, stored_gloves_or_empty
 from .common import NS, CaptureError, load_take, mapping_for_take, take_damage_messages, take_setup
 from .jobs import StreamJob
 from .session import HOME_WINDOW, LiveSession, SessionConfig
@@ -37,12 +40,16 @@ def calibrate_from_take(mapping, take):
 
     The T-pose is the second before the take's first calibrate press (Home: the performer
     has held it by then, as live); without one before the first record press (A), the
-    stillest half second of the hands before that press (or before the end).
+    stillest half second of the hands before that press (or before the end). A sample with
+    a non-finite or absurd value is left out, as a live source leaves it out; a calibration
+    with a value out of range is refused (CaptureError naming the field).
     """
     types, _offsets = take_setup(take)
     recorder = rec.Recorder(rec.Timebase(), preroll_s=1e9)
     home = first_a = None
     for sample in take.samples:
+        if sample_problem(sample) is not None:
+            continue
         recorder.sink(sample, "take")
         pressed = {command for _controller, _button, command in commands.presses_in(sample, types)}
         if pressed:
@@ -59,7 +66,7 @@ def calibrate_from_take(mapping, take):
         t0, t1 = _stillest_window(recorder.segment(0, end), end)
         how = "the stillest half second before its first A press"
     tpose = recorder.tpose(t0, t1, prefer_orientation=mapping.kind == VEST)
-    return mapping.calibrate(tpose), tpose, how
+    return measure_calibration(mapping, tpose, f"from {os.path.basename(take.path)}'s T-pose ({how})"), tpose, how
 
 
 def _stillest_window(segment, end, width_s=0.5):
@@ -117,13 +124,16 @@ def calibrate_take_file(obj, path, performer_path=None, performer=""):
 
 
 def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None, timeout_s=600.0,
-             take_prefix=None, performer_path=None, performer=""):
+             take_prefix=None, performer_path=None, performer="", cluster="", examples=True):
     """Stream a take file through the live pipeline, blocking, bounded by `timeout_s`.
 
     calibration: 'TAKE' (from the take's T-pose before its first A press) or 'STORED'
     (the armature's). With `record`, each A ... A demonstration becomes one Action, its B
-    press the param marker. Returns the session (takes, messages). Nothing in the scene
-    changes when the take, the rig or the calibration is unusable.
+    press the param marker, and (with `examples`) an example of the cluster `cluster`
+    (default: the one named after the take file; made, of the gesture the take's header
+    names, when missing). The take's other button presses run their commands as live.
+    Returns the session (takes, messages). Nothing in the scene changes when the take,
+    the rig or the calibration is unusable.
     """
     if registry.active_session() is not None:
         raise CaptureError("a stream is already running: stop it first")
@@ -132,14 +142,15 @@ def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None,
     kind = mapping.kind
     tpose = None
     if calibration == "STORED":
-        cal = stored_or_none(obj, kind)
-        if cal is None:
-            raise CaptureError(f"'{obj.name}' has no stored {kind} calibration for this rig: calibrate first")
+        cal = stored_calibration(obj, kind)  # CaptureError says why none fits
         origin = obj.data.demoblend_calibration.origin or "stored on the armature"
     else:
         cal, tpose, how = calibrate_from_take(mapping, take)
         origin = f"{os.path.basename(take.path)}: {how}"
+    metadata = take.header.get("metadata") or {}
     config = SessionConfig(kind=kind, calibration=cal, calibration_origin=origin,
+                           cluster=(cluster or pathlib.Path(take.path).stem) if examples else None,
+                           cluster_gesture=cluster_model.gesture_of(metadata.get("kind")),
                            take_prefix=take_prefix or pathlib.Path(take.path).stem, controller=record,
                            controller_calibrates=False, take_file=os.path.abspath(take.path), push_undo=False,
                            source_types=take_setup(take)[0], position_part=mapping.position_part)
@@ -156,6 +167,7 @@ def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None,
             raise CaptureError(f"the take did not finish within {timeout_s:g} s (stopped)")
     except BaseException:
         session.stop("error", write=False)
+        cluster_takes.forget_examples(session)
         for name in set(bpy.data.actions.keys()) - before:  # leave the scene as it was
             bpy.data.actions.remove(bpy.data.actions[name])
         if bpy.data.objects.get(obj.name) is not None:

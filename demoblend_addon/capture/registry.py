@@ -14,7 +14,6 @@ import bpy
 from bpy.app.handlers import persistent
 
 from ..actions import PROP_PREFIX
-from ..rig import RigBridge
 
 log = logging.getLogger(__package__)
 
@@ -124,8 +123,8 @@ def _undo_post(*_args):
             session.stop("the armature is gone after undo", write=False)
             session.report("ERROR", f"stream stopped: armature '{session.object_name}' is gone after undo")
         elif not session.bridge.matches(obj):
-            bridge = RigBridge(obj)
-            if bridge.skeleton.names != session.mapping.skeleton.names:
+            bridge = session.bridge.rebuilt(obj)
+            if bridge is None:
                 # the mapping was built for the bones before the undo: it would pose the wrong ones
                 session.stop("the armature's bones changed with undo")
                 session.report("ERROR", f"stream stopped: the bones of '{session.object_name}' changed with undo")

@@ -27,14 +27,17 @@ import bpy
 from ...solver.errors import SolverError
 from .. import commands
 from .. import recording as rec
+from ..clusters import controller as cluster_controller
 from ..devices.replay import ReplaySource
 from ..devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 from ..devices.source import SourceState
 from ..devices.takefile import TakeWriter
 from ..mapping_adapter import FINGER_CHANNELS, TRACKED_PARTS, TRACKERS, Mapping
-from ..rig import RigBridge
+from ..rig_targets import capture_rig
 from . import registry
-from .calibration_store import save_calibration, stored_glove_calibration
+from ..actions import ActionError, metadata as action_metadata
+from ..rig import RigError
+from .calibration_store import measure_calibration, save_calibration, stored_glove_calibration
 from .common import NS, CaptureError, armature_bone_map, hide_deforming_meshes, restore_meshes, take_setup
 from .gloves import GloveCalibration
 from .take_recording import FINALIZE_TIMEOUT_S, RecordedTake, TakeRecording, lost_samples
@@ -71,6 +74,8 @@ class SessionConfig:
     source_types: dict = field(default_factory=dict)  # device name in samples -> source type
     position_part: str = None           # the vest's position tracker ('head', 'spine' or None)
     tracker_point_offsets: dict = None  # the marker set-up sheet (tracker -> body point offsets)
+    cluster: str = ""                   # each take becomes an example of this cluster ('': the active one; None: none)
+    cluster_gesture: str = ""           # the gesture of that cluster when it is made for the takes
 
 
 @dataclass
@@ -96,8 +101,22 @@ class _Calibrating:
 
 
 def _ended(source):
-    """The source stopped delivering (unplugged, failed, or a replay ran out) and is drained."""
+    """The source stopped delivering (unplugged, failed, or a replay ran out) and is drained;
+    not while its reader restarts itself after an unexpected failure (`_restarting`)."""
+    if source.state is SourceState.ERROR and _restarting(source):
+        return False
     return source.state in (SourceState.DISCONNECTED, SourceState.ERROR) and source.pending_count() == 0
+
+
+def _restarting(source):
+    """The source's reader failed unexpectedly (a bug, a hostile input: `SourceFailure.phase`
+    'reader') and restarts after its back-off: a recording goes on through it. A device that
+    is gone ('lost': unplugged) still ends the take with what was recorded."""
+    if not getattr(source, "running", False):
+        return False
+    failure = source.last_error
+    # None: the failure is being recorded this instant (the state is set first)
+    return failure is None or (failure.retrying and failure.phase == "reader")
 
 
 class LiveSession(TakeRecording, GloveCalibration):
@@ -113,8 +132,10 @@ class LiveSession(TakeRecording, GloveCalibration):
         config = config or SessionConfig()
         self.config = config = replace(config, **changes) if changes else config
         self.object_name = obj.name
+        self._object_uid = obj.session_uid  # follows a rename (the name is how undo is survived)
+        self._bone_count = len(obj.pose.bones)  # a bone added or removed shows here first
         self.bone_map = armature_bone_map(obj)
-        self.bridge = RigBridge(obj)
+        self.bridge = capture_rig(obj, self.bone_map)  # the role tree the mapping solves, and back
         self.sources = list(sources)
         self.source_types = {s.name: s.source_type for s in self.sources}
         for source in self.sources:
@@ -167,6 +188,7 @@ class LiveSession(TakeRecording, GloveCalibration):
         self._started_ns = 0
         self._closing = []         # stopped takes waiting for their last samples
         self._warned = set()
+        self._rejected_seen = {}   # source name -> stats.rejected_values already reported
         self._presses = []         # commands.Press of controller presses, in order
         try:
             self.apply_glove_calibration(stored_glove_calibration(obj))
@@ -194,7 +216,22 @@ class LiveSession(TakeRecording, GloveCalibration):
 
     @property
     def object(self):
-        return bpy.data.objects.get(self.object_name)
+        obj = bpy.data.objects.get(self.object_name)
+        return obj if obj is not None else self._renamed_object()
+
+    def _renamed_object(self):
+        """The armature under its new name when it was renamed (found by its session_uid:
+        the stream goes on, said once), else None (it is gone)."""
+        uid = self._object_uid
+        obj = next((o for o in bpy.data.objects if o.session_uid == uid and o.type == "ARMATURE"), None)
+        if obj is None:
+            return None
+        old, self.object_name = self.object_name, obj.name
+        bridge = self.bridge.rebuilt(obj)  # the same bones under the new name (else the bone check stops it)
+        if bridge is not None:
+            self.bridge = bridge
+        self._message("INFO", f"the armature '{old}' was renamed '{obj.name}': the stream goes on")
+        return obj
 
     def start(self):
         if self.raw_take_path is not None:
@@ -216,6 +253,7 @@ class LiveSession(TakeRecording, GloveCalibration):
             self._release_sources()
             raise
         self.running = True
+        self.bridge.begin(obj=self.object)
         if self.config.hide_meshes:
             self._hidden = hide_deforming_meshes(self.object)
         registry.register_session(self)
@@ -269,6 +307,8 @@ class LiveSession(TakeRecording, GloveCalibration):
             self._refresh_status(time.monotonic())
         finally:
             self._release_sources()
+            if self.object is not None:
+                self.bridge.end(self.object)
             restore_meshes(self._hidden)
             self._hidden = {}
             registry.unregister_session(self)
@@ -320,7 +360,9 @@ class LiveSession(TakeRecording, GloveCalibration):
             self.stop(f"armature '{self.object_name}' was removed")
             self._message("ERROR", f"stream stopped: armature '{self.object_name}' was removed")
             return False
+        self._object_uid = obj.session_uid  # undo may give the same armature a new one
         for source in self.sources:
+            self._report_source_problems(source)
             for sample in source.drain(newest_only=True):
                 kind = sample.kind
                 if kind is Kind.BUTTONS:
@@ -348,6 +390,7 @@ class LiveSession(TakeRecording, GloveCalibration):
             self._try_calibrate()
         if self._presses:
             self._run_presses()
+        cluster_controller.show_state(self)  # the controller's LEDs: phase and recording
         if self.recording is not None:
             self._watch_recording()
         if self.recording is not None and time.monotonic() - self.recording.premap_wall > PREMAP_PERIOD_S:
@@ -367,15 +410,16 @@ class LiveSession(TakeRecording, GloveCalibration):
         return wrote
 
     def _write_live_pose(self, obj):
+        now = time.monotonic()
+        # the bone count every tick (a bone added or removed: the next write would not fit),
+        # the names and rotation modes once a second
+        if len(obj.pose.bones) != self._bone_count or now - self._rig_check_wall > 1.0:
+            self._rig_check_wall = now
+            if len(obj.pose.bones) != self._bone_count or not self.bridge.matches(obj):
+                self._stop_for_changed_bones()
+                return False
         if not self.is_calibrated or not (self._latest_pose or self._latest_orientation):
             return False
-        now = time.monotonic()
-        if now - self._rig_check_wall > 1.0:
-            self._rig_check_wall = now
-            if not self.bridge.matches(obj):
-                self.stop("the armature's bones changed")
-                self._message("ERROR", f"stream stopped: the bones of '{self.object_name}' changed")
-                return False
         try:
             poses = {p: v for p, v in self._latest_pose.items() if p in TRACKED_PARTS or p == self.mapping.position_part}
             pose = self.mapping.map_live(poses, self._latest_orientation, self._latest_fingers)
@@ -390,16 +434,55 @@ class LiveSession(TakeRecording, GloveCalibration):
         self._latest_pose.clear()
         self._latest_orientation.clear()
         self._latest_fingers.clear()
-        self.bridge.write_pose(obj, pose.rotations, pose.translations)
+        try:
+            self.bridge.write_pose(obj, pose.rotations, pose.translations)
+        except RigError as exc:  # a non-finite pose is refused, the rig left as it was
+            self.map_errors += 1
+            self._warn_once("pose_write", f"live pose not written: {exc}")
+            return False
         self.poses_written += 1
         return True
+
+    def _stop_for_changed_bones(self):
+        """A bone was added, removed or renamed: the mapping would pose the wrong bones. The
+        take in progress is written (its Action keys the bones by name), then one message."""
+        if not self.running:
+            return
+        self.stop("the character's bones changed")
+        frames = 0
+        for name in self.takes:
+            action = bpy.data.actions.get(name)
+            frames += int(action_metadata(action, "frames", 0) or 0) if action is not None else 0
+        self._message("ERROR", f"the character's bones changed: stream stopped, {frames} frames recorded and kept")
+
+    def _report_source_problems(self, source):
+        """Once each: a failure of the source (with its reason; the source restarts itself
+        while `retrying`), and a channel whose values it refused (non-finite, absurd)."""
+        for failure in source.pop_failures():
+            if failure.phase == "take_damage" and self.config.take_file:
+                continue  # the take's loader reported every damaged place, with its offset
+            if not failure.retrying:
+                self._message("ERROR", f"{failure.source} stopped: {failure.reason}")
+                continue
+            what = {"reader": "its reader failed", "lost": "the device was lost",
+                    "connect": "cannot connect"}.get(failure.phase, failure.phase.replace("_", " "))
+            goes_on = "; the recording goes on" if self.recording is not None and failure.phase == "reader" else ""
+            self._message("WARNING", f"{failure.source}: {what} ({failure.exception}: {failure.reason}); "
+                                     f"restarting it with back-off{goes_on}")
+        rejected = source.stats.rejected_values
+        if rejected != self._rejected_seen.get(source.name, 0):
+            self._rejected_seen[source.name] = rejected
+            for channel, flag in source.flagged_channels.items():
+                self._warn_once(f"rejected:{source.name}:{channel}",
+                                f"{source.name}: refused samples of {channel} ({flag.reason}): each is left out, "
+                                "the channel holding its last good value")
 
     # -- controller -----------------------------------------------------------------------
 
     def _on_buttons(self, source, sample):
         if not self.config.controller:
             return
-        presses = commands.presses_in(sample, self.source_types)
+        presses = commands.presses_in(sample, self.source_types, commands.active_phase())
         if presses:
             t_ns = self.recorder.time_of(sample, source.name)
             for controller, button, command in presses:
@@ -411,7 +494,7 @@ class LiveSession(TakeRecording, GloveCalibration):
         while self._presses:
             if self.calibrating is not None and self._try_calibrate() is None:
                 return
-            press = self._presses.pop(0)
+            press = commands.rebound(self._presses.pop(0))  # the phase may have changed since it came in
             if commands.run_press(press) and hasattr(press.source, "pulse"):
                 press.source.pulse()  # the performer feels that the press was taken
 
@@ -500,7 +583,7 @@ class LiveSession(TakeRecording, GloveCalibration):
             self._closing.pop(0)
             try:
                 written.append(self._write_take(recording, t1, reason))
-            except (SolverError, rec.RecorderError) as exc:
+            except (SolverError, rec.RecorderError, ActionError) as exc:  # ActionError: a non-finite key refused
                 self._message("ERROR", f"take not written: {exc}")
         pinned = [r.t0_ns for r in self._closing] + ([self.recording.t0_ns] if self.recording else [])
         self.recorder.repin(min(pinned) if pinned else None)
@@ -536,7 +619,7 @@ class LiveSession(TakeRecording, GloveCalibration):
         return self.request_calibration(t_ns, HOME_WINDOW, origin=origin)
 
     def set_calibration_from_tpose(self, tpose, origin=""):
-        calibration = self.mapping.calibrate(tpose)
+        calibration = measure_calibration(self.mapping, tpose, f"from the T-pose ({origin or 'live'})")
         self.calibration_origin = origin
         path = save_calibration(self.object, calibration, tpose, origin=origin, performer=self.config.performer,
                                 performer_path=self.performer_path)

@@ -848,8 +848,11 @@ def test_the_calibrate_countdown_captures_the_t_pose_after_it_and_esc_cancels_it
         assert cancelled._modal_runner.timer is None and session.calibrating is None
         assert ({"INFO"}, "Calibration cancelled") in cancelled.reports
         operator = countdown(0.3)
-        results = [operator.modal(bpy.context, _event("TIMER")) for _ in range(3)]
-        assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}]
+        # the stream's 120 Hz timer events reach this modal too: they do not shorten the count
+        results = [operator.modal(bpy.context, _event("TIMER")) for _ in range(40)]
+        assert results == [{"RUNNING_MODAL"}] * 40 and "T-pose in 1 s" in operator._modal_runner.job.header_text
+        time.sleep(0.35)
+        assert operator.modal(bpy.context, _event("TIMER")) == {"FINISHED"}
         assert operator._modal_runner.timer is None
         assert session.calibrating is not None  # the half second after the countdown is still to come
         _pump_until(session, lambda: session.is_calibrated, 10.0)
