@@ -171,6 +171,23 @@ def start_modal(operator, context, job):
     return {"RUNNING_MODAL"}
 
 
+# Runners whose modal is running. Blender frees a running modal without calling cancel()
+# when its operator class is unregistered (the extension disabled or reloaded), so
+# `finish_all` ends these jobs and removes their timers and header texts then.
+_running = set()
+
+
+def finish_all(reason="DemoBlend was disabled"):
+    """End every running modal job at once (must not raise): the extension is going away."""
+    for runner in list(_running):
+        try:
+            runner.job.request_stop(reason)
+            runner.job.abort(reason)
+        except Exception:  # noqa: BLE001 - shutting down: release every runner whatever happens
+            pass
+        runner.finish(bpy.context)
+
+
 class ModalRunner:
     """The state of one running modal job: the job, its timer, what was drawn."""
 
@@ -180,10 +197,13 @@ class ModalRunner:
         self._window_manager = None
         self._drawn_serial = None
         self._header_shown = False
+        self._header_area = None
 
     def add_timer(self, window_manager, window):
+        """Start the job's window timer: from now on the runner counts as running (`finish_all`)."""
         self._window_manager = window_manager
         self.timer = window_manager.event_timer_add(self.job.timer_step_s, window=window)
+        _running.add(self)
 
     def modal(self, operator, context, event):
         """The operator's modal(): one step per TIMER event, Esc requests the stop."""
@@ -224,12 +244,18 @@ class ModalRunner:
 
     def finish(self, context):
         """Remove the timer and the header text (idempotent)."""
+        _running.discard(self)
         if self.timer is not None:
             (self._window_manager or context.window_manager).event_timer_remove(self.timer)
             self.timer = None
-        if self._header_shown and context.area:
-            context.area.header_text_set(None)
+        if self._header_shown:
+            area = self._header_area if self._header_area is not None else context.area
+            try:
+                area.header_text_set(None)
+            except (AttributeError, ReferenceError):
+                pass  # the area went away with its screen
         self._header_shown = False
+        self._header_area = None
 
     def _show(self, context):
         job = self.job
@@ -237,6 +263,7 @@ class ModalRunner:
         if text is not None and context.area:
             context.area.header_text_set(text)
             self._header_shown = True
+            self._header_area = context.area
         serial = job.redraw_serial
         sidebar = serial is not None and serial != self._drawn_serial
         self._drawn_serial = serial

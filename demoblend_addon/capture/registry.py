@@ -13,6 +13,7 @@ import logging
 import bpy
 from bpy.app.handlers import persistent
 
+from .. import modal_runner
 from ..actions import PROP_PREFIX
 
 log = logging.getLogger(__package__)
@@ -156,6 +157,7 @@ def register():
 
 
 def unregister():
+    modal_runner.finish_all("DemoBlend was disabled")
     stop_all("DemoBlend was disabled")
     atexit.unregister(_at_exit)
     for name, fn in _HANDLERS:

@@ -902,8 +902,12 @@ def test_disabling_the_extension_stops_the_stream(rig, m, tmp_path):
     session, source = _replay_session(m, rig, path, speed=1.0, controller=False, push_undo=False)
     session.start()
     try:
+        # a running modal (the countdown) is freed by Blender without cancel(): its timer must go too
+        countdown = _modal_operator(m, m.ops.DEMOBLEND_OT_calibrate, m.capture.CountdownJob(3.0))
+        assert countdown.modal(bpy.context, _event("TIMER")) == {"RUNNING_MODAL"}
         addon_utils.disable(PACKAGE, default_set=True)
         assert not session.running and not source.running
+        assert countdown._modal_runner.timer is None and not countdown._modal_runner.job.succeeded
     finally:
         addon_utils.enable(PACKAGE, default_set=True, handle_error=lambda e: (_ for _ in ()).throw(e))
     assert "demoblend.record" in {kmi.idname for km in bpy.context.window_manager.keyconfigs.addon.keymaps
