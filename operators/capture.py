@@ -1,10 +1,12 @@
 """Operators of the live capture: stream (modal; execute runs a take file), record, calibrate (T-pose, glove)."""
 
 import os
+import time
 
 import bpy
 
 from ..demoblend_addon import bone_map, capture, commands, modal_runner
+from ..demoblend_addon.clusters import takes as cluster_takes
 from ..demoblend_addon.errors import report_exception
 from ..demoblend_addon.modal_runner import report_messages
 from .poll import character, running_stream
@@ -41,6 +43,13 @@ class DEMOBLEND_OT_stream(modal_runner.ModalJobOperator, bpy.types.Operator):
     timeout: bpy.props.FloatProperty(
         name="Timeout", description="Give up on a take that has not finished after this many seconds",
         default=600.0, min=1.0)
+    cluster: bpy.props.StringProperty(
+        name="Cluster",
+        description="With a take file: the cluster its demonstrations become examples of (empty: the one named "
+                    "after the take file, made when missing)")
+    examples: bpy.props.BoolProperty(
+        name="Examples", description="With a take file: each recorded demonstration becomes an example of a cluster",
+        default=True)
 
     @classmethod
     def poll(cls, context):
@@ -66,7 +75,7 @@ class DEMOBLEND_OT_stream(modal_runner.ModalJobOperator, bpy.types.Operator):
         try:
             session = capture.run_take(
                 context, obj, bpy.path.abspath(self.take), record=self.record, calibration=self.calibration,
-                speed=self.speed or None, timeout_s=self.timeout,
+                speed=self.speed or None, timeout_s=self.timeout, cluster=self.cluster, examples=self.examples,
                 performer_path=capture.performer_file_path(context.scene.demoblend_capture),
                 performer=context.scene.demoblend_capture.performer)
         except Exception as exc:  # noqa: BLE001
@@ -77,8 +86,10 @@ class DEMOBLEND_OT_stream(modal_runner.ModalJobOperator, bpy.types.Operator):
         report_messages(self, [m for m in session.pop_messages() if m[0] != "INFO"])
         if session.takes:
             capture.push_undo_step(f"DemoBlend: {len(session.takes)} takes")
+        filled = sorted({cluster for cluster, _action in cluster_takes.examples_added(session)})
         self.report({"INFO"}, f"Streamed {source} onto '{obj.name}': {len(session.takes)} takes recorded"
-                              + (f" ({session.takes[0]} ... {session.takes[-1]})" if session.takes else ""))
+                              + (f" ({session.takes[0]} ... {session.takes[-1]})" if session.takes else "")
+                              + (f", examples of {', '.join(repr(c) for c in filled)}" if filled else ""))
         return {"FINISHED"}
 
     def invoke(self, context, _event):
@@ -160,29 +171,39 @@ class DEMOBLEND_OT_record(bpy.types.Operator):
 
 
 class DEMOBLEND_OT_command_run(bpy.types.Operator):
-    """Run a controller command (a row of the command table) on the running stream, as its button would"""
+    """Run a controller command (a row of the command table), as its button would: on the running stream, or the modeling tools without one"""
 
     bl_idname = "demoblend.command_run"
     bl_label = "Run Controller Command"
     bl_options = {"REGISTER"}
 
     name: bpy.props.StringProperty(
-        name="Command", description="The command's name in the table: record_toggle, param_mark, calibrate, ...")
+        name="Command", description="The command's name in the table: record_toggle, param_mark, calibrate, "
+                                    "example_next, cluster_new, ...")
 
     @classmethod
     def poll(cls, context):
-        return running_stream(cls) is not None
+        if context.scene is None:
+            cls.poll_message_set("No scene")
+            return False
+        return True
 
     def execute(self, context):
-        if self.name not in commands.COMMANDS:
+        command = commands.COMMANDS.get(self.name)
+        if command is None:
             self.report({"ERROR"}, f"No controller command '{self.name}' (there are: {', '.join(commands.COMMANDS)})")
             return {"CANCELLED"}
         session = capture.active_session()
+        if session is None and command.needs_session:
+            self.report({"ERROR"}, f"Start the stream first: '{self.name}' runs on the live stream")
+            return {"CANCELLED"}
+        t_ns = session.now_ns() if session is not None else time.monotonic_ns()
         try:
-            done = commands.run_press(commands.key_press(session, self.name, session.now_ns()))
+            done = commands.run_press(commands.key_press(session, self.name, t_ns))
         except Exception as exc:  # noqa: BLE001
             return report_exception(self, exc)
-        report_messages(self, session.pop_messages())
+        if session is not None:
+            report_messages(self, session.pop_messages())
         return {"FINISHED"} if done else {"CANCELLED"}
 
 

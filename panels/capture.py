@@ -57,7 +57,8 @@ class DEMOBLEND_PT_capture_devices(_CapturePanel, bpy.types.Panel):
         box.prop(settings, "use_wiimote")
         if settings.use_wiimote:
             flow = box.grid_flow(columns=3, even_columns=True, align=True)
-            for item in commands.button_legend_items(commands.WIIMOTE):  # the command table's rows
+            phase = context.scene.demoblend.phase
+            for item in commands.button_legend_items(commands.WIIMOTE, phase):  # the command table's rows
                 flow.label(text=item)
         if settings.use_vmc and settings.vmc_address not in ("127.0.0.1", "localhost", "::1"):
             body.label(text=f"VMC listens on {settings.vmc_address}: open to the network", icon="ERROR")

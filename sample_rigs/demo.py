@@ -3,8 +3,11 @@
 As a pipeline script would, through the operators: add the sample humanoid, detect its
 bone map, then process each shipped demonstration take (sample_rigs/takes/) — T-pose
 calibration from the take, every A...A demonstration recorded as its own Action with its
-parameterization frame marked — and save the scene. Later stages (clusters -> bakes
-toward Empties) extend this same script.
+parameterization frame marked where B was pressed, and made an example of the cluster
+named after the take (pointing, pointing_vest, pouring, reaching; the gesture from the
+take's header). Each example's trim is then tightened to the motion of its hand
+(`demoblend.trim_set`), and the file is saved with the pointing cluster active: its
+first example on the rig, its mark on the Timeline, the sidebar open.
 
     python sample_rigs/demo.py [--output out/demo.blend] [--takes DIR]
 """
@@ -56,11 +59,81 @@ def main(argv=None):
         print(f"  take {take.name}: {len(made)} Actions ({marked} with a param frame, {frames} frames) "
               f"in {time.perf_counter() - t0:.1f} s")
 
+    for cluster in scene.demoblend.clusters:
+        trim_to_motion(scene, rig, cluster, sys.modules[package])
+    show_cluster(scene, "pointing")
+
     output = pathlib.Path(args.output).resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(output))
     print(f"  saved {output} in {time.perf_counter() - started:.1f} s")
     return 0
+
+
+#: a frame is "moving" when the hand moves faster than this share of its peak speed
+#: (speeds averaged over 3 frames: the vest's IMU hand jitters by ~10 % of the peak)
+MOVING_SHARE = 0.15
+#: frames kept before the motion starts and after it ends
+TRIM_MARGIN = 3
+
+
+def trim_to_motion(scene, rig, cluster, extension):
+    """Trim every example of `cluster` to where its right hand moves (plus a margin), through
+    `demoblend.trim_set`, as an animator would after replaying it; the mark stays inside."""
+    import importlib
+
+    import bpy
+    import numpy as np
+
+    hand = importlib.import_module(f"{extension.__name__}.demoblend_addon.bone_map").read(rig).get("hand.R")
+    actions = importlib.import_module(f"{extension.__name__}.demoblend_addon.actions")
+    scene.demoblend.active_cluster_index = list(scene.demoblend.clusters).index(cluster)
+    trimmed = []
+    for index in range(len(cluster.examples)):
+        cluster.active_example_index = index  # shows it: its Action on the rig
+        action = cluster.examples[index].action
+        start, end = actions.trim(action)
+        frames = np.arange(start, end + 1)
+        positions = []
+        for frame in frames:
+            scene.frame_set(int(frame))
+            positions.append(tuple(rig.matrix_world @ rig.pose.bones[hand].head))
+        speed = np.linalg.norm(np.diff(np.asarray(positions), axis=0), axis=1)
+        speed = np.convolve(speed, np.ones(3) / 3, mode="same")
+        moving = frames[1:][speed > MOVING_SHARE * speed.max()] if speed.size and speed.max() > 0 else frames
+        mark = actions.param_frame(action)
+        first = int(min(moving[0] - TRIM_MARGIN, mark if mark is not None else end))
+        last = int(max(moving[-1] + TRIM_MARGIN, mark if mark is not None else start))
+        bpy.ops.demoblend.trim_set(side="START", frame=max(start, first))
+        bpy.ops.demoblend.trim_set(side="END", frame=min(end, last))
+        trimmed.append(actions.trim(action))
+    if cluster.k > len(cluster.examples):
+        cluster.k = len(cluster.examples)  # the vest take has fewer demonstrations than the default k
+    marked = sum(1 for e in cluster.examples if actions.param_frame(e.action) is not None)
+    kept = sum(b - a + 1 for a, b in trimmed)
+    print(f"  cluster {cluster.name} ({cluster.gesture.lower()}): {len(cluster.examples)} examples, "
+          f"{marked} marked, trimmed to {kept} frames, k = {cluster.k}")
+
+
+def show_cluster(scene, name):
+    """Open the file on cluster `name`: its first example shown, the Timeline on its trim and
+    mark, the sidebar open in the 3D viewports (Blender picks its tab when it first draws it)."""
+    import bpy
+
+    index = scene.demoblend.clusters.find(name)
+    if index < 0:
+        return
+    bpy.ops.demoblend.cluster_activate(cluster=name)
+    cluster = scene.demoblend.clusters[index]
+    cluster.active_example_index = 0
+    action = cluster.examples[0].action
+    scene.frame_start, scene.frame_end = (int(f) for f in action.frame_range)
+    marker = action.pose_markers.get("param")
+    scene.frame_set(marker.frame if marker else scene.frame_start)
+    for screen in bpy.data.screens:
+        for area in screen.areas:
+            if area.type == "VIEW_3D":
+                area.spaces.active.show_region_ui = True
 
 
 if __name__ == "__main__":

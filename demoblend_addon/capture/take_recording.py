@@ -3,7 +3,7 @@
 A take's frames are mapped while it is being recorded, a batch whenever every mapped
 channel has samples past the next frames (`map_batch` continues its held state, so the
 batches add up to one call): at stop only the last frames are left, and the Action is
-written at once through `actions.write_pose_action`, with the `param` marker at the last
+written at once through the session's rig (`rig_targets.CaptureRig.write_action`), with the `param` marker at the last
 stroke press, the frames as its trim and the take's provenance as metadata.
 """
 
@@ -16,8 +16,8 @@ import numpy as np
 
 import bpy
 
-from .. import actions
 from .. import recording as rec
+from ..clusters import takes as cluster_takes
 from ..devices.replay import ReplaySource
 from ..devices.sample import Kind
 from ..mapping_adapter import FINGER_CHANNELS, VEST
@@ -155,10 +155,9 @@ class TakeRecording:
         }
         if math.isfinite(recording.clearance_min):
             metadata["elbow_clearance_min_m"] = round(recording.clearance_min, 5)
-        driven = self._driven_bones(rotations)
-        action = actions.write_pose_action(obj, self.bridge, rotations, translations, numbers,
-                                           name=self._take_name(), root_bone=self.bone_map.get("root"),
-                                           driven_bones=driven, param_frame=param_frame, metadata=metadata)
+        action = self.bridge.write_action(obj, rotations, translations, numbers, name=self._take_name(),
+                                          param_frame=param_frame, metadata=metadata)
+        cluster_takes.take_recorded(self, action)  # an example of its cluster (SessionConfig.cluster)
         self.takes.append(action.name)
         self._message("INFO", f"recorded '{action.name}': {n} frames at {fps:g} fps"
                               + (f", param frame {param_frame}" if param_frame else "")
@@ -176,15 +175,6 @@ class TakeRecording:
                 if first is not None:
                     return first
         return self._started_ns
-
-    def _driven_bones(self, rotations):
-        """The bones a take keys: every mapped role's bone, and any other bone that moved."""
-        names = self.bridge.skeleton.names
-        roles = set()
-        for value in self.bone_map.values():
-            roles.update([value] if isinstance(value, str) else value)
-        moved = np.any(np.abs(rotations - rotations[:1]) > 1e-6, axis=(0, 2))
-        return [n for n, m in zip(names, moved) if n in roles or m]
 
     def _take_name(self):
         k = len(self.takes) + 1

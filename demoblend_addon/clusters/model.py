@@ -405,3 +405,45 @@ def _edit_shown(cluster, function, *args):
         raise ClusterError(str(exc)) from None
     display.sync(cluster.id_data)
     return result
+
+
+# ---------------------------------------------------------------------------------------
+# Recorded takes
+# ---------------------------------------------------------------------------------------
+
+
+def gesture_of(kind):
+    """The gesture a take's header `kind` names ('pointing' -> 'POINTING'); 'CUSTOM' otherwise."""
+    gesture = str(kind or "").strip().upper()
+    return gesture if gesture in GESTURES else "CUSTOM"
+
+
+def add_recorded_example(scene, action, armature, cluster_name="", gesture="CUSTOM"):
+    """Make a just-recorded take's `action` (on `armature`) an example; -> (cluster, created).
+
+    Into the cluster `cluster_name` (made, with `gesture`, and made active when missing),
+    or with '' into the active cluster; (None, False) when '' and there is none.
+    ClusterError, with nothing changed, when the cluster is on another armature or the
+    Action does not fit it.
+    """
+    created, active_before = False, scene.demoblend.active_cluster_index
+    if cluster_name:
+        cluster = find_cluster(scene, cluster_name)
+        if cluster is None:
+            cluster = add_cluster(scene, cluster_name, gesture_of(gesture), armature)
+            created = True
+    else:
+        cluster = active_cluster(scene)
+        if cluster is None:
+            return None, False
+    if cluster.armature is not None and cluster.armature != armature:
+        raise ClusterError(f"cluster '{cluster.name}' is on armature '{cluster.armature.name}', "
+                           f"the take was recorded on '{armature.name}'")
+    try:
+        add_example(cluster, action, armature=armature)
+    except ClusterError:
+        if created:
+            remove_cluster(scene, cluster)
+            scene.demoblend.active_cluster_index = active_before
+        raise
+    return cluster, created

@@ -1,5 +1,6 @@
-"""`make demo`'s script runs headless and writes a .blend that opens with the rig and the
-Actions recorded from the shipped demonstration takes."""
+"""`make demo`'s script runs headless and writes a .blend that opens with the rig, the
+Actions recorded from the shipped demonstration takes, and the clusters they built: one per
+take, its examples marked and trimmed, the pointing cluster shown."""
 
 import pathlib
 import subprocess
@@ -28,3 +29,41 @@ def test_demo_writes_a_blend_with_the_rig(extension, tmp_path):
     recorded = [a for a in bpy.data.actions if a.get("demoblend_take_file")]
     assert len(recorded) >= 3 * 12
     assert all(a.use_fake_user and "param" in a.pose_markers for a in recorded)
+
+    # the clusters: one per take, named after it, of the gesture its header names
+    scene = bpy.context.scene
+    clusters = {c.name: c for c in scene.demoblend.clusters}
+    assert sorted(clusters) == takes == ["pointing", "pointing_vest", "pouring", "reaching"]
+    for take in takes:
+        cluster = clusters[take]
+        header = _header(ROOT / "sample_rigs" / "takes" / f"{take}.dbtake")
+        assert cluster.gesture == header["kind"].upper() and cluster.armature == rigs[0]
+        examples = [e.action for e in cluster.examples]
+        assert examples == sorted((a for a in recorded if a.name.startswith(take + "_")
+                                   and a.name[len(take) + 1:].isdigit()), key=lambda a: a.name)
+        assert len(examples) == len(header["demonstrations"]) and cluster.k <= len(examples)
+        for action in examples:
+            start, end = (int(f) for f in action.frame_range)
+            assert action.use_frame_range and 1 <= start <= action.pose_markers["param"].frame <= end
+            assert end <= action["demoblend_frames"]  # trimmed inside the recorded span
+        assert any(int(a.frame_range[0]) > 1 or int(a.frame_range[1]) < a["demoblend_frames"] for a in examples)
+        assert f"cluster {take} ({cluster.gesture.lower()}): {len(examples)} examples, {len(examples)} marked" \
+            in run.stdout
+    # opened on the pointing cluster: its first example on the rig, its mark on the Timeline
+    active = scene.demoblend.clusters[scene.demoblend.active_cluster_index]
+    shown = active.examples[active.active_example_index].action
+    assert active.name == "pointing" and active.active_example_index == 0
+    assert rigs[0].animation_data.action == shown
+    assert scene.timeline_markers["param"].frame == shown.pose_markers["param"].frame == scene.frame_current
+    assert (scene.frame_start, scene.frame_end) == tuple(int(f) for f in shown.frame_range)
+    layout = bpy.data.screens["Layout"]
+    assert all(a.spaces.active.show_region_ui for a in layout.areas if a.type == "VIEW_3D")
+    assert any(a.type == "DOPESHEET_EDITOR" for a in layout.areas)  # the Timeline, where the mark shows
+
+
+def _header(path):
+    """A take file's header metadata, read as the extension reads it."""
+    sys.path.insert(0, str(ROOT))
+    from demoblend_addon.devices.takefile import read_take
+
+    return read_take(path).header["metadata"]
