@@ -6,8 +6,11 @@ calibration from the take, every A...A demonstration recorded as its own Action 
 parameterization frame marked where B was pressed, and made an example of the cluster
 named after the take (pointing, pointing_vest, pouring, reaching; the gesture from the
 take's header). Each example's trim is then tightened to the motion of its hand
-(`demoblend.trim_set`), and the file is saved with the pointing cluster active: its
-first example on the rig, its mark on the Timeline, the sidebar open.
+(`demoblend.trim_set`). Then the training stage (`sample_rigs/demo_training.py`): target
+Empties, bakes, the coverage map, a batch bake, glTF export, `poses.png`, `coverage.png`
+and `report.md` beside the output. The file is saved with the pointing cluster active:
+its first example on the rig, its mark on the Timeline, the sidebar open. It prints a
+short summary and exits non-zero on any failure.
 
     python sample_rigs/demo.py [--output out/demo.blend] [--takes DIR]
 """
@@ -61,13 +64,35 @@ def main(argv=None):
 
     for cluster in scene.demoblend.clusters:
         trim_to_motion(scene, rig, cluster, sys.modules[package])
-    show_cluster(scene, "pointing")
+    failures = [] if len(scene.demoblend.clusters) == len(takes) else [
+        f"{len(takes)} takes made {len(scene.demoblend.clusters)} clusters"]
 
     output = pathlib.Path(args.output).resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
+    from sample_rigs import demo_training
+
+    training = demo_training.run(scene, output.parent)
+    for row in training["bakes"]:
+        errors = ", ".join(_error_text(kind, error) for kind, error in zip(row["kinds"], row["errors"]))
+        print(f"  bake {row['action']}: {errors}{'' if row['reached'] else ' (not reached)'}, "
+              f"Blender vs solver {row['residual_mm']:.4f} mm, solve {row['solve_ms']:.2f} ms")
+    print(f"  batch: {training['batch']}")
+    print(f"  wrote {', '.join(training['pictures'] + training['exported'] + [training['report']])}")
+    failures += training["failures"]
+
+    show_cluster(scene, "pointing")
     bpy.ops.wm.save_as_mainfile(filepath=str(output))
     print(f"  saved {output} in {time.perf_counter() - started:.1f} s")
-    return 0
+    for failure in failures:
+        print(f"  FAILED: {failure}")
+    return 1 if failures else 0
+
+
+def _error_text(kind, error):
+    """A constraint's residual for the summary: angles (pointing, rotation) in degrees, the rest in mm."""
+    if kind in ("pointing", "rotation"):
+        return f"{kind} {error * 180.0 / 3.141592653589793:.3f} deg"
+    return f"{kind} {error * 1e3:.2f} mm"
 
 
 #: a frame is "moving" when the hand moves faster than this share of its peak speed

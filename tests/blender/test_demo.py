@@ -2,6 +2,7 @@
 Actions recorded from the shipped demonstration takes, and the clusters they built: one per
 take, its examples marked and trimmed, the pointing cluster shown."""
 
+import json
 import pathlib
 import subprocess
 import sys
@@ -59,6 +60,19 @@ def test_demo_writes_a_blend_with_the_rig(extension, tmp_path):
     layout = bpy.data.screens["Layout"]
     assert all(a.spaces.active.show_region_ui for a in layout.areas if a.type == "VIEW_3D")
     assert any(a.type == "DOPESHEET_EDITOR" for a in layout.areas)  # the Timeline, where the mark shows
+
+    # the training stage: bakes toward target Empties, verified in Blender, and what a game gets
+    baked = [a for a in bpy.data.actions if a.get("demoblend_target")]
+    assert {a["demoblend_baked_cluster"] for a in baked} >= {"reaching", "pointing", "pouring"}
+    assert all(a["demoblend_baked_vs_solver_mm"] <= 1.0 and "param" in a.pose_markers for a in baked)
+    assert sum(1 for a in baked if a["demoblend_baked_cluster"] == "reaching") >= 114 + 3  # the sphere's batch
+    for name in ("poses.png", "coverage.png", "report.md", "gestures.gltf", "gestures.json", "coverage.csv"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    gltf = json.loads((tmp_path / "gestures.gltf").read_text())
+    sidecar = json.loads((tmp_path / "gestures.json").read_text())
+    assert len(gltf["animations"]) == len(sidecar["animations"]) >= 7
+    report = (tmp_path / "report.md").read_text()
+    assert "reaching_reaching_target_1" in report and "batch" in report.lower()
 
 
 def _header(path):
