@@ -258,7 +258,15 @@ def remove_cluster(scene, cluster):
     settings = scene.demoblend
     index = cluster_index(scene, cluster)
     settings.clusters.remove(index)
-    settings.active_cluster_index = max(0, min(settings.active_cluster_index, len(settings.clusters) - 1))
+    settings.active_cluster_index = index_after_removal(settings.active_cluster_index, index, len(settings.clusters))
+
+
+def index_after_removal(active, removed, remaining):
+    """The active index once item `removed` is gone: the same item stays active (one lower when
+    an item before it went), the next one when the active item itself went."""
+    if removed < active:
+        active -= 1
+    return max(0, min(active, remaining - 1))
 
 
 def set_active_cluster(scene, cluster):
@@ -332,7 +340,7 @@ def remove_example(cluster, index, *, delete_action=False):
         raise ClusterError(f"cluster '{cluster.name}' has no example {index + 1}")
     action = example_action(cluster.examples[index])
     cluster.examples.remove(index)
-    cluster.active_example_index = max(0, min(cluster.active_example_index, len(cluster.examples) - 1))
+    cluster.active_example_index = index_after_removal(cluster.active_example_index, index, len(cluster.examples))
     if not delete_action or action is None or action.library is not None:
         return None
     if any(example.action == action for scene in bpy.data.scenes if scene.library is None

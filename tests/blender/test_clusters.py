@@ -290,6 +290,12 @@ def test_a_deleted_action_shows_as_missing_and_can_be_dropped(mods, pn_cluster, 
         bpy.ops.demoblend.param_mark()
     assert bpy.ops.demoblend.example_remove() == {"FINISHED"}
     assert [e.action.name for e in cluster.examples] == ["center, renamed", "pointright2"]
+    # dropping missing examples before the active one keeps the same example active
+    cluster.examples.add()  # another missing one, at the front
+    cluster.examples.move(len(cluster.examples) - 1, 0)
+    cluster.active_example_index = 2
+    assert bpy.ops.demoblend.examples_remove_missing() == {"FINISHED"}
+    assert cluster.examples[cluster.active_example_index].action.name == "pointright2"
 
 
 def test_removing_an_example_keeps_its_action_unless_asked(mods, pn_cluster):
@@ -446,6 +452,8 @@ def test_cluster_add_rename_duplicate_activate_remove(mods, sample_rig):
     assert copy.k == 3 and len(copy.constraints) == 2 and settings.active_cluster_index == 3
     assert bpy.ops.demoblend.cluster_remove(cluster="Point far") == {"FINISHED"}
     assert [c.name for c in settings.clusters] == ["Pointing", "Pouring", "Pouring.001"]
+    # removing a cluster before the active one keeps the same one active
+    assert settings.clusters[settings.active_cluster_index].name == "Pouring.001"
     assert bpy.ops.demoblend.cluster_remove() == {"FINISHED"}
     assert [c.name for c in settings.clusters] == ["Pointing", "Pouring"]
     assert settings.phase == "MODELING"
