@@ -92,7 +92,7 @@ class Constraint:
             raise SolverError(
                 f"{self.kind} constraint on '{self.effector}' needs a target of "
                 f"{self.target_size} numbers, got shape {target.shape}")
-        if not np.all(np.isfinite(target)):
+        if not np.isfinite(target).all():
             raise SolverError(
                 f"target of the {self.kind} constraint on '{self.effector}' contains NaN or "
                 f"infinite values")
@@ -433,7 +433,7 @@ class ConstraintSet:
     def errors_from_residuals(self, residuals, scales):
         """Unweighted error |r_i| per constraint (..., n_constraints) from stacked residuals."""
         if len(self.constraints) == 1:
-            return np.sqrt(np.sum(residuals * residuals, axis=-1, keepdims=True)) / scales[0]
+            return np.sqrt((residuals * residuals).sum(axis=-1, keepdims=True)) / scales[0]
         return np.stack([
             np.linalg.norm(residuals[..., s], axis=-1) / scale
             for s, scale in zip(self.residual_slices, scales)], axis=-1)

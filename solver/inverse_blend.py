@@ -24,6 +24,7 @@ with `example_targets()`), `subset(indices)` is the blender of a cluster variant
 from what this one prepared.
 """
 
+import functools
 import inspect
 import time
 from dataclasses import dataclass, field
@@ -35,9 +36,9 @@ from .blend import Cluster
 from .constraints import ConstraintSet
 from .cover import Cover, CoverHint
 from .errors import SolverError
-from .optimize import get_optimizer, levenberg_marquardt
+from .optimize import FD_STEP, get_optimizer, jacobian_rows, levenberg_marquardt, levenberg_marquardt_one
 from .pose import WorldPose
-from .rbf import project_weights, rbf_weights
+from .rbf import default_sigma, project_weights, rbf_weights
 
 # Coefficients of the rotation matrix (row-major, 9) in the 16 products q_a q_b of an
 # unnormalised quaternion (w, x, y, z); dividing by |q|^2 makes it exact for any length,
@@ -164,15 +165,18 @@ class ChainBlend:
         out = {}
         for effector, first, count, end, lifted, h, has_root in self._plan:
             if count:
+                # In place on the fresh products: a blend is a few dozen tiny operations,
+                # and their allocations count.
                 v = rot[..., first + count - 1, :, :] @ end                  # (..., B, 3, n)
                 for s in range(count - 1, 0, -1):
-                    v = rot[..., first + s - 1, :, :] @ (v + lifted[s])
-                v = v + lifted[0]
+                    v += lifted[s]
+                    v = rot[..., first + s - 1, :, :] @ v
+                v += lifted[0]
             else:
-                v = np.broadcast_to(end, root.shape[:-1] + end.shape)
+                v = np.array(np.broadcast_to(end, root.shape[:-1] + end.shape))
             if has_root:
-                v = v + root[..., :, None] * h
-            out[effector] = np.swapaxes(v, -1, -2)
+                v += root[..., :, None] * h
+            out[effector] = v.swapaxes(-1, -2)
         return out
 
 
@@ -200,8 +204,8 @@ class _Problem:
     def satisfied(self, residuals):
         limits = self.blender.residual_limits
         if limits.size == 1:
-            return np.sum(residuals * residuals, axis=-1) <= limits[0]
-        return np.all(self.errors(residuals) <= self.tolerance, axis=-1)
+            return (residuals * residuals).sum(axis=-1) <= limits[0]
+        return (self.errors(residuals) <= self.tolerance).all(axis=-1)
 
 
 @dataclass
@@ -212,7 +216,8 @@ class SolveResult:
     errors (n_constraints,) unweighted |r_i| per constraint (m or chordal rad); objective
     eq. 3; reached: every error within the tolerance (False = the cluster cannot reach the
     target: this is the closest blend found, never worse than `rbf_weights`);
-    iterations, evaluations (blended poses), time_s, method.
+    iterations, evaluations (blended poses), time_s, method; warm_started: the optimizer ran
+    from the warm start (given, and better than the RBF start).
 
     Hints, worked out when first read (so solving never pays for them); all zero / False /
     "" when reached: cover_distances (n_constraints,) how far the target lies outside the
@@ -234,6 +239,7 @@ class SolveResult:
     evaluations: int
     time_s: float
     method: str
+    warm_started: bool = False
     cover_hint: CoverHint = field(default=None, repr=False, compare=False)
 
     def _hint(self, i):
@@ -294,6 +300,7 @@ class BatchResult:
     evaluations: np.ndarray
     time_s: float
     method: str
+    warm_started: np.ndarray  # (T,) bool
     cover_hints: tuple = field(default=(), repr=False, compare=False)  # (T,) CoverHint
 
     def _hints(self, i):
@@ -331,7 +338,7 @@ class BatchResult:
         return SolveResult(self.weights[i], self.indices[i], self.errors[i], float(self.objective[i]),
                            bool(self.reached[i]), self.rbf_weights[i], self.rbf_errors[i],
                            int(self.iterations[i]), int(self.evaluations[i]), self.time_s / len(self),
-                           self.method, self.cover_hints[i])
+                           self.method, bool(self.warm_started[i]), self.cover_hints[i])
 
 
 def _positive(name, value):
@@ -349,6 +356,12 @@ def _positive_or_none(name, value):
     return None if value is None else _positive(name, value)
 
 
+@functools.lru_cache(maxsize=None)
+def _parameters(optimizer):
+    """The keyword names an optimizer takes (its signature is read once: solves pass options often)."""
+    return tuple(inspect.signature(optimizer).parameters)
+
+
 def _method_options(method, options):
     """`options` as a dict of keyword arguments `method`'s optimizer accepts, else a SolverError."""
     if options is None:
@@ -359,7 +372,7 @@ def _method_options(method, options):
         if options:
             raise SolverError("method 'rbf' takes no method_options")
         return {}
-    accepted = inspect.signature(get_optimizer(method)).parameters
+    accepted = _parameters(get_optimizer(method))
     unknown = sorted(key for key in options if key in ("problem", "start") or key not in accepted)
     if unknown:
         choices = ", ".join(name for name in accepted if name not in ("problem", "start"))
@@ -378,6 +391,9 @@ def _count(name, value, minimum=0):
     if number < minimum:
         raise SolverError(f"{name} must be at least {minimum}, got {value!r}")
     return int(number)
+
+
+_SIGMA_CACHE_SIZE = 4096  # chosen-example tuples per blender, then the cache starts over
 
 
 class InverseBlender:
@@ -448,6 +464,7 @@ class InverseBlender:
         # |sqrt(c n) r|^2 at the tolerance, per constraint: the single-constraint stop test.
         self.residual_limits = (self.tolerance * self.scales) ** 2
         self.cover = Cover(self.constraints, self.example_world)
+        self._sigmas = {}  # default RBF sigma per chosen example tuple (see `_rbf_start`)
 
     def subset(self, indices, k=None, name=None):
         """An InverseBlender of some of the cluster's examples, from what this one prepared.
@@ -513,15 +530,25 @@ class InverseBlender:
         exclude: optional (T, N) bool mask of examples a target may not use.
         """
         tf = self.constraints.target_features(targets, self.example_world) * self.feature_weights
-        d2 = np.sum((tf[:, None, :] - self.example_features[None]) ** 2, axis=-1)
+        d2 = ((tf[:, None, :] - self.example_features[None]) ** 2).sum(axis=-1)
         if exclude is not None:
             d2 = np.where(exclude, np.inf, d2)
         # Clusters are small (tens of examples): a full stable sort is cheapest and deterministic.
-        return np.argsort(d2, axis=1, kind="stable")[:, :self.k], tf
+        return d2.argsort(axis=1, kind="stable")[:, :self.k], tf
 
     def _rbf_start(self, indices, target_features):
-        raw = rbf_weights(self.example_features[indices], target_features, self.sigma)
-        return project_weights(raw)
+        features = self.example_features[indices]
+        sigma = self.sigma
+        if sigma is None and len(indices) == 1:
+            # The default sigma depends only on which examples (in which order) were chosen;
+            # a target moving over the cover keeps choosing the same few tuples.
+            key = indices[0].tobytes()
+            sigma = self._sigmas.get(key)
+            if sigma is None:
+                if len(self._sigmas) >= _SIGMA_CACHE_SIZE:
+                    self._sigmas.clear()
+                sigma = self._sigmas[key] = default_sigma(features)
+        return project_weights(rbf_weights(features, target_features, sigma))
 
     def _warm_weights(self, indices, warm_starts):
         """Warm-start weights mapped onto `indices` (T, k); rows without overlap are NaN."""
@@ -532,8 +559,9 @@ class InverseBlender:
             w_idx, w_w = (warm.indices, warm.weights) if hasattr(warm, "weights") else warm
             lookup = dict(zip(np.asarray(w_idx).tolist(), np.asarray(w_w, dtype=float).tolist()))
             mapped = np.array([lookup.get(i, 0.0) for i in indices[t].tolist()])
-            if mapped.sum() > 1e-12 and np.all(mapped >= 0.0):
-                out[t] = mapped / mapped.sum()
+            total = mapped.sum()
+            if total > 1e-12 and (mapped >= 0.0).all():
+                out[t] = mapped / total
         return out
 
     # -- solving ---------------------------------------------------------------------
@@ -550,7 +578,11 @@ class InverseBlender:
         t0 = time.perf_counter()
         targets = self._targets(target, batch=False)
         mask = None if exclude is None else self._exclusion([exclude], 1)
-        batch = self._solve(targets, None if warm_start is None else [warm_start], method, mask, method_options)
+        method, options = self._method(method, method_options)
+        if method == "lm":
+            batch = self._solve_one_lm(targets, warm_start, options, mask)
+        else:
+            batch = self._solve(targets, None if warm_start is None else [warm_start], method, options, mask)
         batch.time_s = time.perf_counter() - t0
         return batch.result(0)
 
@@ -567,27 +599,34 @@ class InverseBlender:
         if warm_starts is not None and len(warm_starts) != len(targets):
             raise SolverError(f"{len(warm_starts)} warm starts for {len(targets)} targets")
         mask = self._exclusion(exclude, len(targets))
-        batch = self._solve(targets, warm_starts, method, mask, method_options)
+        batch = self._solve(targets, warm_starts, *self._method(method, method_options), mask)
         batch.time_s = time.perf_counter() - t0
         return batch
 
-    def _solve(self, targets, warm_starts, method, exclude=None, method_options=None):
+    def _method(self, method, method_options):
+        """This solve's optimizer name and its keyword arguments (default: the blender's own)."""
         method = self.method if method is None else method
         if method_options is not None:
-            options = _method_options(method, method_options)
-        else:
-            options = self.method_options if method == self.method else {}
+            return method, _method_options(method, method_options)
+        if method == self.method:
+            return method, self.method_options
+        if method != "rbf":
+            get_optimizer(method)  # an unknown name fails here, before any work
+        return method, {}
+
+    def _solve(self, targets, warm_starts, method, options, exclude=None):
         indices, tf = self.nearest(targets, exclude)
         rbf_w = self._rbf_start(indices, tf)
         problem = _Problem(self, indices, targets)
         n_targets, k = indices.shape
         rbf_r = None
+        use_warm = np.zeros(n_targets, dtype=bool)
         if warm_starts is not None:
             warm = self._warm_weights(indices, warm_starts)
             has_warm = ~np.isnan(warm[:, 0])
             candidates = np.stack((rbf_w, np.where(has_warm[:, None], warm, rbf_w)), axis=1)
             r_both = problem.residuals(candidates)
-            f_both = np.sum(r_both ** 2, axis=-1)
+            f_both = (r_both ** 2).sum(axis=-1)
             rbf_r = r_both[:, 0]
             use_warm = has_warm & (f_both[:, 1] < f_both[:, 0])
             start = np.where(use_warm[:, None], warm, rbf_w)
@@ -596,36 +635,77 @@ class InverseBlender:
             if method != "lm":
                 rbf_r = problem.residuals(rbf_w[:, None, :])[:, 0]
         if method == "rbf":
-            outcome_w, outcome_r = rbf_w, rbf_r
-            iterations = np.zeros(n_targets, dtype=np.int64)
-            evaluations = np.ones(n_targets, dtype=np.int64)
+            return self._result(problem, targets, indices, rbf_w, rbf_r, rbf_w, rbf_r,
+                                np.zeros(n_targets, dtype=np.int64), np.ones(n_targets, dtype=np.int64), method,
+                                np.zeros(n_targets, dtype=bool))
+        optimizer = get_optimizer(method)
+        if optimizer is levenberg_marquardt:
+            out = levenberg_marquardt(problem, start, **{"max_iterations": self.max_iterations, **options})
         else:
-            optimizer = get_optimizer(method)
-            if optimizer is levenberg_marquardt:
-                out = levenberg_marquardt(problem, start, **{"max_iterations": self.max_iterations, **options})
-            else:
-                out = optimizer(problem, start, **options)
-            outcome_w, outcome_r = out.weights, out.residuals
-            iterations, evaluations = out.iterations, out.evaluations
-            if rbf_r is None:
-                rbf_r = out.start_residuals  # LM evaluated the RBF start first anyway
-            if self.restart and optimizer is levenberg_marquardt:
-                outcome_w, outcome_r, iterations, evaluations = self._restart(
-                    problem, outcome_w, outcome_r, iterations, evaluations)
-            # Never worse than the RBF start (non-monotone optimizers included).
-            f_out = np.sum(outcome_r ** 2, axis=-1)
-            f_rbf = np.sum(rbf_r ** 2, axis=-1)
-            worse = f_out > f_rbf
+            out = optimizer(problem, start, **options)
+        if rbf_r is None:
+            rbf_r = out.start_residuals  # LM evaluated the RBF start first anyway
+        return self._improved_result(problem, targets, indices, rbf_w, rbf_r, out, method, use_warm)
+
+    def _solve_one_lm(self, targets, warm_start, options, exclude=None):
+        """`_solve` for one target (1, D) and LM, without the batch machinery.
+
+        The same steps and floats; with a warm start, the RBF and warm candidates and the
+        first LM evaluation of one of them are one batch (rows [RBF, warm, LM rows]: two
+        rows and then k + 1, laid out as `_solve`'s two separate batches, so that BLAS
+        rounds every row as there), and LM goes on from it when that start won.
+        """
+        indices, tf = self.nearest(targets, exclude)
+        rbf_w = self._rbf_start(indices, tf)
+        problem = _Problem(self, indices, targets)
+        lm = {"max_iterations": self.max_iterations, **options}
+        warm = None if warm_start is None else self._warm_weights(indices, (warm_start,))[0]
+        if warm is not None and not np.isnan(warm[0]):
+            # Which start wins is known only after this batch; a target moving smoothly
+            # keeps the winner of its previous solve (9 times in 10), so that start's LM
+            # rows come with it, and only a wrong guess costs LM its own first evaluation.
+            guess_warm = getattr(warm_start, "warm_started", True)
+            guess = warm if guess_warm else rbf_w[0]
+            rows = np.concatenate((rbf_w, warm[None], jacobian_rows(guess, lm.get("step", FD_STEP))))
+            r_all = problem.residuals(rows[None])[0]
+            rbf_r = r_all[:1]
+            f_both = (r_all[:2] ** 2).sum(axis=-1)
+            use_warm = bool(f_both[1] < f_both[0])
+            out = levenberg_marquardt_one(problem, warm if use_warm else rbf_w[0],
+                                          start_rows=r_all[2:] if use_warm == guess_warm else None, **lm)
+        else:
+            use_warm = False
+            out = levenberg_marquardt_one(problem, rbf_w[0], **lm)
+            rbf_r = out.start_residuals
+        return self._improved_result(problem, targets, indices, rbf_w, rbf_r, out, "lm", np.array([use_warm]))
+
+    def _improved_result(self, problem, targets, indices, rbf_w, rbf_r, out, method, warm_started):
+        """An optimizer's outcome, restarted (LM) and never worse than the RBF start, as a result."""
+        outcome_w, outcome_r = out.weights, out.residuals
+        iterations, evaluations = out.iterations, out.evaluations
+        if self.restart and method == "lm":
+            outcome_w, outcome_r, iterations, evaluations = self._restart(
+                problem, outcome_w, outcome_r, iterations, evaluations)
+        # Never worse than the RBF start (non-monotone optimizers included).
+        f_out = (outcome_r ** 2).sum(axis=-1)
+        f_rbf = (rbf_r ** 2).sum(axis=-1)
+        worse = f_out > f_rbf
+        if worse.any():
             outcome_w = np.where(worse[:, None], rbf_w, outcome_w)
             outcome_r = np.where(worse[:, None], rbf_r, outcome_r)
+        return self._result(problem, targets, indices, outcome_w, outcome_r, rbf_w, rbf_r,
+                            iterations, evaluations, method, warm_started)
+
+    def _result(self, problem, targets, indices, w, r, rbf_w, rbf_r, iterations, evaluations, method,
+                warm_started):
         rbf_err = problem.errors(rbf_r)
-        errors = problem.errors(outcome_r)
-        objective = np.sum(outcome_r ** 2, axis=-1)
-        reached = np.all(errors <= self.tolerance, axis=-1)
+        errors = problem.errors(r)
+        objective = (r ** 2).sum(axis=-1)
+        reached = (errors <= self.tolerance).all(axis=-1)
         hints = tuple(CoverHint(self.cover, targets[t], errors[t], reached[t], self.tolerance)
-                      for t in range(n_targets))
-        return BatchResult(outcome_w, indices, errors, objective, reached, rbf_w, rbf_err,
-                           iterations, evaluations, 0.0, method, hints)
+                      for t in range(len(targets)))
+        return BatchResult(w, indices, errors, objective, reached, rbf_w, rbf_err,
+                           iterations, evaluations, 0.0, method, warm_started, hints)
 
     def _restart(self, problem, w, r, iterations, evaluations):
         """Rerun LM for the targets it left above tolerance, from other starts.
@@ -636,9 +716,10 @@ class InverseBlender:
         closest blend, found a second time), from the best single example (a vertex). The
         best result wins. Many targets run each stage as one vectorised batch.
         """
-        stalled = np.flatnonzero(~problem.satisfied(r))
-        if stalled.size == 0:
+        satisfied = problem.satisfied(r)
+        if satisfied.all():
             return w, r, iterations, evaluations
+        stalled = np.flatnonzero(~satisfied)
         k = w.shape[1]
         n = stalled.size
         sub = _SubProblem(problem, stalled)

@@ -100,7 +100,7 @@ def levenberg_marquardt(problem, start, max_iterations=40, step=FD_STEP, damping
     w = np.array(start, dtype=float)
     n_targets, k = w.shape
     if n_targets == 1:
-        return _levenberg_marquardt_one(problem, w[0], max_iterations, step, damping)
+        return levenberg_marquardt_one(problem, w[0], max_iterations, step, damping)
     r, jac = _evaluate_with_jacobian(problem, w, None, step)
     start_r = r.copy()
     f = np.sum(r * r, axis=-1)
@@ -208,23 +208,35 @@ def _perturbation(k, step):
     return p
 
 
-def _levenberg_marquardt_one(problem, w, max_iterations, step, damping):
+def jacobian_rows(w, step=FD_STEP):
+    """The k+1 weight rows (k+1, k) one LM evaluation of weights w (k,) blends: w, then each
+    weight raised by `step`, normalised (what `levenberg_marquardt_one` evaluates)."""
+    offsets, scales, _ = _perturbation(w.shape[0], step)
+    return (w + offsets) * scales
+
+
+def levenberg_marquardt_one(problem, w, max_iterations=40, step=FD_STEP, damping=1e-3, start_rows=None):
     """The same algorithm as `levenberg_marquardt` for one target, without the target axis.
 
     A solve is a handful of iterations on 8 weights, so the per-call overhead of numpy is
-    what costs; this path keeps the operation count per iteration low.
+    what costs; this path keeps the operation count per iteration low. start_rows: the
+    residuals (k+1, m) of `jacobian_rows(w, step)` when the caller evaluated them already
+    (with other rows, in one batch); they are not evaluated again.
     """
     k = w.shape[0]
-    offsets, scales, eye = _perturbation(k, step)
+    _, _, eye = _perturbation(k, step)
     kkt = np.zeros((k + 1, k + 1))
+    kkt[k, :k] = 1.0
     rhs = np.zeros(k + 1)
 
-    def evaluate(weights):
-        r_all = problem.residuals(((weights + offsets) * scales)[None])[0]
+    def jacobian(r_all):
         r0 = r_all[0]
         return r0, (r_all[1:] - r0) / step  # residual (m,), Jacobian transposed (k, m)
 
-    r, jt = evaluate(w)
+    def evaluate(weights):
+        return jacobian(problem.residuals(jacobian_rows(weights, step)[None])[0])
+
+    r, jt = evaluate(w) if start_rows is None else jacobian(start_rows)
     start_r = r[None].copy()
     f = float(r @ r)
     lam = damping
@@ -242,8 +254,8 @@ def _levenberg_marquardt_one(problem, w, max_iterations, step, damping):
         nu = np.dot(grad, free) / np.count_nonzero(free)
         free |= (grad - nu) < -1e-12 * (1.0 + np.abs(grad).max())
         diag = hess.diagonal()
-        damped = hess + (lam * (diag + 1e-9 / k * diag.sum() + 1e-30)) * eye
-        kkt[k, :k] = 1.0
+        damped = hess.copy()
+        damped.flat[::k + 1] += lam * (diag + 1e-9 / k * diag.sum() + 1e-30)  # = hess + (...) * eye
         # The linearised subproblem on the simplex, by a small active set that costs no
         # evaluations: a weight the step would drive below zero is pinned at zero
         # (d_j = -w_j) and the KKT system solved again.

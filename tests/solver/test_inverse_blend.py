@@ -144,6 +144,64 @@ def test_warm_start_is_used_when_it_helps(cluster):
     assert bad.error <= bad.rbf_errors[0] + 1e-12
 
 
+def test_a_warm_start_within_tolerance_returns_without_iterating(cluster):
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
+    target, _ = hand_position(cluster, [2, 5], [0.3, 0.7])
+    first = blender.solve(target)
+    assert first.reached and first.iterations >= 1 and not first.warm_started
+    again = blender.solve(target, warm_start=first)
+    # The RBF start missed (LM had to iterate), so the warm start is the better one; it meets
+    # the tolerance, so it is the result: no LM step, and only its own evaluation.
+    assert again.warm_started and again.reached and again.iterations == 0
+    assert again.evaluations < first.evaluations
+    assert np.array_equal(again.indices, first.indices) and np.array_equal(again.weights, first.weights)
+    assert np.array_equal(again.errors, first.errors)
+    # The RBF start is still reported, as in a cold solve of the same target.
+    assert np.array_equal(again.rbf_weights, first.rbf_weights)
+    assert np.allclose(again.rbf_errors, first.rbf_errors, rtol=0.0, atol=1e-15)
+
+
+def _same_result(a, b, atol=1e-9):
+    # The one-target path gives the batch path's very floats on this machine's OpenBLAS; another
+    # BLAS may order a reduction differently (~1e-10), which is still the same solve.
+    assert np.array_equal(a.indices, b.indices)
+    for name in ("weights", "errors", "rbf_weights", "rbf_errors"):
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=0.0, atol=atol), name
+    assert a.objective == pytest.approx(b.objective, rel=0.0, abs=atol)
+    assert (a.reached, a.iterations, a.evaluations, a.warm_started) == \
+        (b.reached, b.iterations, b.evaluations, b.warm_started)
+
+
+def test_one_target_solves_equal_the_batch_path_cold_and_warm(cluster):
+    # solve() has its own one-target path (warm start and LM start evaluated in one batch);
+    # solve_batch() of one target takes the general one. A target gliding between examples,
+    # in short and long steps, re-solved warm and cold, must come out the same both ways --
+    # with the warm start winning on some steps and the RBF start on others.
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=6)
+    rng = np.random.default_rng(11)
+    ends = [hand_position(cluster, [i], [1.0])[0] for i in range(10)]
+    path = []
+    for a, b in zip(range(9), range(1, 10)):
+        for t in np.linspace(0.0, 1.0, rng.integers(2, 8), endpoint=False):
+            path.append((1.0 - t) * ends[a] + t * ends[b] + rng.normal(scale=0.002, size=3))
+    path.append(np.array([3.0, -2.0, 1.0]))  # out of reach: LM stalls, restarts
+    previous, starts = None, []
+    for target in path:
+        _same_result(blender.solve(target), blender.solve_batch([target]).result(0))
+        warm = blender.solve(target, warm_start=previous)
+        _same_result(warm, blender.solve_batch([target], warm_starts=[previous]).result(0))
+        starts.append(warm.warm_started)
+        previous = warm
+    assert any(starts) and not all(starts[1:])
+    # (indices, weights) warm starts, with and without overlap with the chosen examples.
+    for warm_start in ((previous.indices[:2], [0.5, 0.5]), (np.array([previous.indices[0]]), [1.0])):
+        _same_result(blender.solve(path[3], warm_start=warm_start),
+                     blender.solve_batch([path[3]], warm_starts=[warm_start]).result(0))
+    outside = (np.array([i for i in range(10) if i not in blender.solve(path[0]).indices][:1]), [1.0])
+    _same_result(blender.solve(path[0], warm_start=outside),
+                 blender.solve_batch([path[0]], warm_starts=[outside]).result(0))
+
+
 def test_batch_equals_singles(cluster):
     blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
     rng = np.random.default_rng(7)
