@@ -241,6 +241,29 @@ def set_role(target, role, bone):
             bone_map.roles.move(len(bone_map.roles) - 1, anchor + k)
 
 
+def how_it_streams(armature_object):
+    """(kind, text) saying what a stream will pose on the armature with its stored map.
+
+    'CONTROLS': a generated Rigify rig, posed and keyed through its controls
+    (`rigify_controls`); 'CONSTRAINED': mapped bones follow constraints and no known
+    control set drives them, so poses written to them would be overridden (the text names
+    them); 'BONES': the mapped bones themselves.
+    """
+    from . import rigify_controls
+
+    mapping = read(armature_object)
+    if rigify_controls.control_set(armature_object, mapping) is not None:
+        return "CONTROLS", (f"'{armature_object.name}' is a rig Rigify generated: streams pose and key its "
+                            "controls (torso, spine tweaks, neck, head, FK arms and legs switched to FK, fingers)")
+    driven = rigify_controls.constraint_driven(armature_object, mapping)
+    if driven:
+        names = ", ".join(driven[:4]) + (f" and {len(driven) - 4} more" if len(driven) > 4 else "")
+        return "CONSTRAINED", (f"{len(driven)} mapped bones of '{armature_object.name}' follow constraints ({names}) "
+                               "and no known control set drives them: a stream's poses on them would be "
+                               "overridden. Map the bones that deform without constraints, or mute the constraints")
+    return "BONES", ""
+
+
 def spine_indices(target):
     """Indices of the map's spine items, root side first (RigError when it has none)."""
     spine = [i for i, item in enumerate(_map(target).roles) if item.role == SPINE]

@@ -110,5 +110,6 @@ BONE_MAP = {
     "neck": "neck",
     "head": "head",
     **{f"{role}.{s}": f"{role}.{s}" for s in "LR" for role in ("clavicle", "upper_arm", "forearm", "hand")},
+    **{f"{role}.{s}": f"{role}.{s}" for s in "LR" for role in ("thigh", "shin", "foot")},
     **{f"{f[0]}_{k:02d}.{s}": f"{f[0]}_{k:02d}.{s}" for s in "LR" for f in _FINGERS for k in (1, 2, 3)},
 }

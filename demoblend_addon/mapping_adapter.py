@@ -12,7 +12,10 @@ No bpy here (the layering test imports this module in a process without Blender)
 
 from __future__ import annotations
 
-from ..solver.body import GLOVE_CHANNELS, TRACKED_PARTS, TRACKER_SUIT, VEST_PARTS, VEST_SUIT
+import numpy as np
+
+from ..solver import quat
+from ..solver.body import GLOVE_CHANNELS, SIDES, TRACKED_PARTS, TRACKER_SUIT, VEST_PARTS, VEST_SUIT
 from ..solver.calibration import Calibration, arms_to_tpose
 from ..solver.errors import SolverError
 from ..solver.mapping import TrackerMapper
@@ -29,6 +32,14 @@ FINGER_CHANNELS = {channel: side for side, channel in GLOVE_CHANNELS.items()}
 #: rest poses whose arms are not level: such a rig is calibrated against its arms lifted
 LIFTED_REST_POSES = (rig_profiles.A_POSE, rig_profiles.OTHER_POSE)
 
+#: what an arm the vest has no sensor for does: hang beside the body, keep the rig's rest
+#: pose, or hold the pose it had when the stream started
+UNTRACKED_RELAXED, UNTRACKED_REST, UNTRACKED_HOLD = "RELAXED", "REST", "HOLD"
+UNTRACKED_ARM_MODES = (UNTRACKED_RELAXED, UNTRACKED_REST, UNTRACKED_HOLD)
+#: the relaxed arm: the upper arm this far out from straight down, the elbow bent this much
+RELAXED_ABDUCTION_DEG = 8.0
+RELAXED_ELBOW_DEG = 15.0
+
 
 class MappingError(SolverError):
     """A T-pose or a recording the mapping cannot use (the message says what is missing)."""
@@ -38,6 +49,53 @@ def rig_tpose(skeleton, bone_map, rest_pose_kind):
     """The rig's T-pose as local rotations (J, 4) when its rest pose is not one, else None
     (a T-posed or unmeasured rig is calibrated against its rest pose as it is)."""
     return arms_to_tpose(skeleton, bone_map) if rest_pose_kind in LIFTED_REST_POSES else None
+
+
+def rig_forward(skeleton, bone_map, up=(0.0, 0.0, 1.0)):
+    """The way the rig faces in its rest pose (a unit vector, one of ±X, ±Y when the rig stands
+    square): from the shoulders, left minus right, crossed with up -- detected, not assumed
+    (an imported character may face +Y or ±X). (0, -1, 0), Blender's front, when the map has
+    no upper arms."""
+    positions, _rot = skeleton.fk(skeleton.rest_pose())
+    try:
+        left = positions[skeleton.index(bone_map["upper_arm.L"])]
+        right = positions[skeleton.index(bone_map["upper_arm.R"])]
+    except (KeyError, SolverError):
+        return np.array([0.0, -1.0, 0.0])
+    forward = np.cross(left - right, np.asarray(up, dtype=float))
+    forward -= np.dot(forward, up) * np.asarray(up, dtype=float)
+    length = np.linalg.norm(forward)
+    return forward / length if length > 1e-9 else np.array([0.0, -1.0, 0.0])
+
+
+def relaxed_arms(skeleton, bone_map, forward, up=(0.0, 0.0, 1.0)):
+    """{side: {joint: local rotation (4,)}}: each arm hanging beside the body, a little out
+    (`RELAXED_ABDUCTION_DEG`), the elbow a little bent forward (`RELAXED_ELBOW_DEG`), the
+    hand straight; relative to the rest pose of everything above the arm."""
+    up = np.asarray(up, dtype=float)
+    forward = np.asarray(forward, dtype=float)
+    _pos, world = skeleton.fk(skeleton.rest_pose())
+    out = {}
+    for side in SIDES:
+        try:
+            upper = skeleton.index(bone_map[f"upper_arm.{side}"])
+            fore = skeleton.index(bone_map[f"forearm.{side}"])
+        except (KeyError, SolverError):
+            continue
+        outward = np.cross(up, forward) * (1.0 if side == "L" else -1.0)  # the left arm's outside: +X facing -Y
+        out_angle = np.radians(RELAXED_ABDUCTION_DEG)
+        upper_target = -np.cos(out_angle) * up + np.sin(out_angle) * outward
+        fore_target = upper_target + np.tan(np.radians(RELAXED_ELBOW_DEG)) * forward
+        fore_target /= np.linalg.norm(fore_target)
+        rotations = {}
+        r_upper = world[upper]
+        swing = quat.between_vectors(quat.rotate(r_upper, skeleton.bone_axis(upper)[0]), upper_target)
+        rotations[upper] = quat.multiply(quat.conjugate(r_upper), quat.multiply(swing, r_upper))
+        r_fore = quat.multiply(swing, world[fore])
+        bend_swing = quat.between_vectors(quat.rotate(r_fore, skeleton.bone_axis(fore)[0]), fore_target)
+        rotations[fore] = quat.multiply(quat.conjugate(r_fore), quat.multiply(bend_swing, r_fore))
+        out[side] = rotations
+    return out
 
 
 def calibration_kind(calibration):
@@ -84,7 +142,8 @@ class Mapping:
     """
 
     def __init__(self, skeleton, bone_map, kind=TRACKERS, calibration=None, rest_pose_kind="UNKNOWN",
-                 position_part=None, tracker_point_offsets=None):
+                 position_part=None, tracker_point_offsets=None, untracked_arms=UNTRACKED_RELAXED,
+                 held_rotations=None):
         self.skeleton = skeleton
         self.bone_map = bone_map
         self.kind = kind
@@ -92,15 +151,54 @@ class Mapping:
         # the marker set-up sheet: from each tracker to the body point it stands for
         self.tracker_point_offsets = dict(tracker_point_offsets or {})
         self.rig_tpose = rig_tpose(skeleton, bone_map, rest_pose_kind)
+        self.forward = rig_forward(skeleton, bone_map)
+        # The vest's position tracker moves in capture space, where the performer faces -Y
+        # (Blender's front, as the vest mapper takes it): its travel turns to where the rig faces.
+        facing_back = self.forward[1] > 1.0 - 1e-9  # +Y: a half turn about up (no unique shortest arc)
+        self._capture_turn = np.array([0.0, 0.0, 0.0, 1.0]) if facing_back else \
+            quat.between_vectors(np.array([0.0, -1.0, 0.0]), self.forward)
+        if untracked_arms not in UNTRACKED_ARM_MODES:
+            raise MappingError(f"untracked arms must be one of {', '.join(UNTRACKED_ARM_MODES)}, "
+                               f"not {untracked_arms!r}")
+        self.untracked_arms = untracked_arms
+        self._untracked_pose = self._untracked_arm_pose(untracked_arms, held_rotations)
         self.live = self._new(calibration)
+
+    def _facing(self, positions):
+        """Capture-space positions of the vest's position tracker, turned as the rig faces."""
+        return quat.rotate(self._capture_turn, np.asarray(positions, dtype=float))
+
+    def _untracked_arm_pose(self, mode, held_rotations):
+        """{side: {joint: local rotation}} an arm without a vest sensor takes."""
+        if mode == UNTRACKED_RELAXED:
+            return relaxed_arms(self.skeleton, self.bone_map, self.forward)
+        chains = {}
+        for side in SIDES:
+            joints = [self.skeleton.index(self.bone_map[f"{role}.{side}"])
+                      for role in ("upper_arm", "forearm", "hand") if self.bone_map.get(f"{role}.{side}")]
+            if mode == UNTRACKED_REST:
+                chains[side] = {j: np.array(quat.IDENTITY) for j in joints}
+            elif held_rotations is not None:
+                chains[side] = {j: np.asarray(held_rotations[j], dtype=float) for j in joints}
+        return chains
+
+    def _pose_untracked_arms(self, rotations, calibration):
+        """Arms the vest has no sensor for take `untracked_arms` (in place; (J, 4) or (N, J, 4))."""
+        bones = calibration.bones if calibration is not None else {}
+        for side, joints in self._untracked_pose.items():
+            if f"upper_arm.{side}" in bones:
+                continue
+            for j, rotation in joints.items():
+                rotations[..., j, :] = quat.hemisphere_align(rotation, rotations[..., j, :])
 
     def _new(self, calibration=None):
         if self.kind == VEST:
             mapper = VestMapper(self.skeleton, self.bone_map, position_part=self.position_part,
-                                rig_tpose=self.rig_tpose)
+                                rig_tpose=self.rig_tpose, body_forward=tuple(self.forward))
         else:
             mapper = TrackerMapper(self.skeleton, self.bone_map, rig_tpose=self.rig_tpose,
-                                   tracker_point_offsets=self.tracker_point_offsets)
+                                   tracker_point_offsets=self.tracker_point_offsets,
+                                   body_forward=tuple(self.forward))
         if calibration is not None:
             mapper.calibration = calibration
         return mapper
@@ -122,7 +220,7 @@ class Mapping:
         """A new calibration from {part: (position, rotation)} (bursts or means)."""
         if self.kind == VEST:
             orientations = {p: q for p, (_pos, q) in tpose.items() if p in VEST_PARTS}
-            position = tpose[self.position_part][0] if self.position_part in tpose else None
+            position = self._facing(tpose[self.position_part][0]) if self.position_part in tpose else None
             calibration = self.live.calibrate(orientations, position)
         else:
             missing = [p for p in TRACKED_PARTS if p not in tpose]
@@ -138,7 +236,10 @@ class Mapping:
             if not orientations:  # the vest mapper is driven by orientations; a position alone waits
                 return None
             position = poses.get(self.position_part, (None,))[0] if self.position_part else None
-            return self.live.map(orientations, position, fingers or None)
+            position = None if position is None else self._facing(position)
+            pose = self.live.map(orientations, position, fingers or None)
+            self._pose_untracked_arms(pose.rotations, self.live.calibration)
+            return pose
         return self.live.map(poses, fingers or None)
 
     def batch_mapper(self):
@@ -151,8 +252,10 @@ class Mapping:
         mapper = mapper or self.batch_mapper()
         if self.kind == VEST:
             orientations = {p: q for p, q in frames.orientations.items() if p in VEST_PARTS}
-            position = frames.poses[self.position_part][0] if self.position_part in frames.poses else None
+            position = self._facing(frames.poses[self.position_part][0]) if self.position_part in frames.poses \
+                else None
             out = mapper.map_batch(orientations, position, frames.scalars or None)
+            self._pose_untracked_arms(out.rotations, mapper.calibration)
         else:
             trackers = {p: v for p, v in frames.poses.items() if p in TRACKED_PARTS}
             if "spine" not in trackers:

@@ -12,6 +12,10 @@ from ..solver import Skeleton, quat
 from ..solver.errors import SolverError
 
 
+#: the largest value a float property of Blender holds
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 class RigError(SolverError):
     """An armature the bridge cannot drive as it is (the message names the bones)."""
 
@@ -118,16 +122,25 @@ class RigBridge:
             q[k] = pose_bones[k].matrix_basis.to_quaternion()
         return quat.normalize(q[self._to_pose]), loc[self._to_pose]
 
-    def write_pose(self, armature_object, rotations, locations=None):
+    def write_pose(self, armature_object, rotations, locations=None, changed=None):
         """Set the whole pose (solver order) in one bulk write per property.
 
         Never changes the rig's settings (rotation modes, inheritance): bones in another
-        rotation mode get the same rotation expressed in their own mode.
+        rotation mode get the same rotation expressed in their own mode -- one by one, so
+        `changed` (solver indices of the bones whose rotation may differ from what they
+        hold) keeps the others out of that loop.
         """
         rotations = np.asarray(rotations, dtype=np.float64)
         if rotations.shape != (self._n, 4):
             raise RigError(f"pose for '{self.object_name}' has shape {rotations.shape}, expected ({self._n}, 4)")
         pose_bones = armature_object.pose.bones
+        if len(pose_bones) != self._n:
+            raise RigError(f"the bones of '{armature_object.name}' changed ({len(pose_bones)} bones, the pose is "
+                           f"for {self._n}): not written")
+        self._refuse_non_finite(rotations, "rotation")
+        if locations is not None:
+            locations = np.asarray(locations, dtype=np.float64)
+            self._refuse_non_finite(locations, "location")
         q = np.empty((self._n, 4), dtype=np.float32)
         q[self._to_pose] = rotations
         pose_bones.foreach_set("rotation_quaternion", q.ravel())
@@ -135,11 +148,35 @@ class RigBridge:
             loc = np.empty((self._n, 3), dtype=np.float32)
             loc[self._to_pose] = np.asarray(locations, dtype=np.float64)
             pose_bones.foreach_set("location", loc.ravel())
-        for k in self._other_mode:
+        other = self._other_mode if changed is None else self._other_mode_among(changed)
+        for k in other:
             _set_rotation_in_mode(pose_bones[k], q[k])
         # foreach_set bypasses RNA updates: tag the object once so the depsgraph re-evaluates
         # the pose (one tag per write, not one per bone).
         armature_object.update_tag()
+
+    def _refuse_non_finite(self, values, what):
+        """RigError naming the bone and the frame when a value to write is NaN, infinite or
+        beyond Blender's float32 (it would become infinite there, and every evaluation after
+        would carry it)."""
+        magnitude = np.abs(values)
+        if magnitude.max() <= _FLOAT32_MAX:  # the common case in one reduction; False for NaN
+            return
+        import bpy
+
+        bad = ~(magnitude <= _FLOAT32_MAX).all(axis=-1)
+        bone = self.skeleton.names[int(np.flatnonzero(bad)[0])]
+        raise RigError(f"the {what} of bone '{bone}' at frame {bpy.context.scene.frame_current} is not finite "
+                       f"({int(bad.sum())} bones in all): the pose was not written")
+
+    def _other_mode_among(self, changed):
+        """pose.bones indices of the bones in another rotation mode among solver indices `changed`."""
+        key = tuple(changed)
+        cached = getattr(self, "_other_cache", None)
+        if cached is None or cached[0] != key:
+            wanted = {int(self._to_pose[j]) for j in key}
+            cached = self._other_cache = (key, [k for k in self._other_mode if k in wanted])
+        return cached[1]
 
     def pose_matrices(self, armature_object):
         """Blender's evaluated armature-space `PoseBone.matrix` (J, 4, 4), solver order."""

@@ -30,7 +30,7 @@ from typing import Iterable, Mapping, Optional, Sequence
 
 # The role vocabulary (sides, fingers, roles) is the solver's, defined once.
 from ..solver.body import (  # noqa: F401  (ROLES, BODY_ROLES, FINGER_ROLES: read as rig_profiles.X)
-    ARM_ROLES, BODY_ROLES, CHAIN_ROLES, FINGER_ROLES, FINGERS, PHALANGES, ROLES, SIDES,
+    ARM_ROLES, BODY_ROLES, CHAIN_ROLES, FINGER_ROLES, FINGERS, LEG_CHAIN, LEG_ROLES, PHALANGES, ROLES, SIDES,
 )
 
 # Profile name used when no known naming matches: every role is assigned by hand.
@@ -47,13 +47,15 @@ T_POSE_MAX_DEG = 20.0
 A_POSE_MAX_DEG = 70.0
 
 # Consecutive roles: the bones between the first's bone and the second's are segments of
-# the first (twist bones, a second neck bone).
-_NEXT_ROLE = {"neck": "head"}
+# the first (twist bones, a second neck bone). `NEXT_ROLE` is read by `role_skeleton`.
+NEXT_ROLE = _NEXT_ROLE = {"neck": "head"}
 for _side in SIDES:
     _NEXT_ROLE.update({
         f"clavicle.{_side}": f"upper_arm.{_side}",
         f"upper_arm.{_side}": f"forearm.{_side}",
         f"forearm.{_side}": f"hand.{_side}",
+        f"thigh.{_side}": f"shin.{_side}",
+        f"shin.{_side}": f"foot.{_side}",
     })
 
 
@@ -118,12 +120,15 @@ def _sided(template, side):
 
 
 def _make(name, label, *, root, spine, neck, head, clavicle, upper_arm, forearm, hand, finger,
-          markers=(), centre_markers=(), prefix="", note=""):
-    """Expand per-side templates into a Profile. `finger(finger, k)` gives a template or None."""
+          legs=(), markers=(), centre_markers=(), prefix="", note=""):
+    """Expand per-side templates into a Profile. `finger(finger, k)` gives a template or None;
+    `legs`: the (thigh, shin, foot) templates (the legs are optional roles)."""
     roles = {"root": (root,), "spine": tuple(spine), "neck": (neck,), "head": (head,)}
     expanded_markers = list(centre_markers)
     for side in SIDES:
         for role, template in zip(ARM_ROLES, (clavicle, upper_arm, forearm, hand)):
+            roles[f"{role}.{side}"] = (_sided(template, side),)
+        for role, template in zip(LEG_CHAIN, legs):
             roles[f"{role}.{side}"] = (_sided(template, side),)
         for f in FINGERS:
             for k in PHALANGES:
@@ -149,6 +154,7 @@ def _rigify(name, label, prefix, note, extra_markers):
         forearm=f"{p}forearm.{{s}}",
         hand=f"{p}hand.{{s}}",
         finger=lambda f, k: f"{p}thumb.{k:02d}.{{s}}" if f == "thumb" else f"{p}f_{f}.{k:02d}.{{s}}",
+        legs=(f"{p}thigh.{{s}}", f"{p}shin.{{s}}", f"{p}foot.{{s}}"),
         markers=[f"{p}palm.0{i}.{{s}}" for i in (1, 2, 3, 4)]
         + [f"{p}thigh.{{s}}", f"{p}shin.{{s}}", f"{p}foot.{{s}}", f"{p}toe.{{s}}", f"{p}pelvis.{{s}}",
            f"{p}breast.{{s}}"] + list(extra_markers),
@@ -169,6 +175,7 @@ def _unreal(name, label, n_spine, extra_centre, extra_markers):
         forearm="lowerarm_{s}",
         hand="hand_{s}",
         finger=lambda f, k: f"{f}_{k:02d}_{{s}}",
+        legs=("thigh_{s}", "calf_{s}", "foot_{s}"),
         markers=["thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}", "upperarm_twist_01_{s}",
                  "lowerarm_twist_01_{s}", "thigh_twist_01_{s}", "calf_twist_01_{s}"] + list(extra_markers),
         centre_markers=["root", "ik_hand_root", "ik_foot_root"] + list(extra_centre),
@@ -182,7 +189,8 @@ def _biped(name, label, spine, finger, markers, centre_markers, prefix="", note=
         name, label,
         root="Hips", spine=spine, neck="Neck", head="Head",
         clavicle="{side}Shoulder", upper_arm="{side}Arm", forearm="{side}ForeArm", hand="{side}Hand",
-        finger=finger, markers=["{side}UpLeg", "{side}Leg", "{side}Foot"] + list(markers),
+        finger=finger, legs=("{side}UpLeg", "{side}Leg", "{side}Foot"),
+        markers=["{side}UpLeg", "{side}Leg", "{side}Foot"] + list(markers),
         centre_markers=centre_markers, prefix=prefix, note=note,
     )
 
@@ -204,6 +212,7 @@ _PROFILE_LIST = [
         root="hips", spine=["spine_01", "spine_02", "spine_03"], neck="neck", head="head",
         clavicle="clavicle.{s}", upper_arm="upper_arm.{s}", forearm="forearm.{s}", hand="hand.{s}",
         finger=lambda f, k: f"{f}_{k:02d}.{{s}}",
+        legs=("thigh.{s}", "shin.{s}", "foot.{s}"),
         markers=["thigh.{s}", "shin.{s}", "foot.{s}", "toe.{s}"],
     ),
     _rigify("rigify_metarig", "Rigify Metarig", "", "", ()),

@@ -39,16 +39,22 @@ class DEMOBLEND_OT_bone_map_detect(bpy.types.Operator):
             return report_exception(self, exc)
         stored = obj.data.demoblend_bone_map
         pose = stored.bl_rna.properties["rest_pose"].enum_items[stored.rest_pose].name
+        drive, drive_text = bone_map.how_it_streams(obj)
         if detection.profile == rig_profiles.CUSTOM:
             self.report({"WARNING"}, f"'{obj.name}': no known rig naming matches its bones; "
                                      f"assign the {len(rig_profiles.ROLES)} roles by hand in the Rig panel")
         elif detection.missing_roles:
             self.report({"WARNING"}, f"'{obj.name}' ({detection.label}, {pose}): missing roles: "
                                      f"{rig_profiles.describe_missing(detection.missing_roles)}")
+        elif drive == "CONSTRAINED":  # the names match, but streaming onto these bones would not show
+            self.report({"WARNING"}, f"'{obj.name}' ({detection.label}, {pose}): every role's bone found, "
+                                     "but not drivable as they are")
         else:
             self.report({"INFO"}, f"'{obj.name}' ({detection.label}, {pose}): all "
                                   f"{len(rig_profiles.ROLES)} roles found")
-        if detection.note:
+        if drive_text:
+            self.report({"WARNING"} if drive == "CONSTRAINED" else {"INFO"}, drive_text)
+        elif detection.note:
             self.report({"INFO"}, detection.note)
         return {"FINISHED"}
 

@@ -14,6 +14,11 @@ class DEMOBLEND_OT_sample_rig_add(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     name: bpy.props.StringProperty(name="Name", default=SAMPLE_RIG_NAME)
+    body: bpy.props.BoolProperty(
+        name="With Body",
+        description="Add a simple body mesh skinned to the bones, so the viewport and renders show a character",
+        default=True,
+    )
     set_character: bpy.props.BoolProperty(
         name="Use as Character",
         description="Make the new rig the scene's DemoBlend character",
@@ -32,7 +37,8 @@ class DEMOBLEND_OT_sample_rig_add(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            obj = build_sample_rig(context, name=self.name, location=tuple(context.scene.cursor.location))
+            obj = build_sample_rig(context, name=self.name, location=tuple(context.scene.cursor.location),
+                                   body=self.body)
         except Exception as exc:  # noqa: BLE001 - report_exception tells domain errors from bugs
             return report_exception(self, exc)
         for other in context.selected_objects:

@@ -14,6 +14,7 @@ import os
 import pathlib
 
 import bpy
+from bpy.app.handlers import persistent
 
 from ...solver.errors import SolverError
 from .. import bone_map as bone_maps
@@ -167,9 +168,40 @@ def mapping_for_take(obj, take):
     return mapping_for(obj, kind, position_part, offsets if kind == TRACKERS else None)
 
 
+# Meshes hidden by a stream now: {mesh name: was hidden}. A file saved meanwhile must not
+# keep them hidden, so they are shown for the save (save_pre) and hidden again after it.
+_hidden_now = {}
+
+
+@persistent
+def _show_for_save(*_args):
+    _set_hidden({name: was for name, was in _hidden_now.items()})
+
+
+@persistent
+def _hide_after_save(*_args):
+    _set_hidden({name: True for name in _hidden_now})
+
+
+def _set_hidden(states):
+    for name, hidden in states.items():
+        mesh = bpy.data.objects.get(name)
+        if mesh is not None:
+            mesh.hide_viewport = hidden
+
+
+def _watch_saves(on):
+    for handlers, fn in ((bpy.app.handlers.save_pre, _show_for_save), (bpy.app.handlers.save_post, _hide_after_save)):
+        if on and fn not in handlers:
+            handlers.append(fn)
+        elif not on and fn in handlers:
+            handlers.remove(fn)
+
+
 def hide_deforming_meshes(obj):
     """Hide the meshes `obj` deforms (parented to it, or by an Armature modifier); returns
-    {mesh name: was hidden} for `restore_meshes`."""
+    {mesh name: was hidden} for `restore_meshes`. A file saved while they are hidden is
+    saved with them shown."""
     hidden = {}
     for other in bpy.data.objects if obj is not None else ():
         if other.type != "MESH":
@@ -179,12 +211,15 @@ def hide_deforming_meshes(obj):
         if deformed:
             hidden[other.name] = other.hide_viewport
             other.hide_viewport = True  # not evaluated at all while hidden: the pose updates stay cheap
+    for name, was in hidden.items():
+        _hidden_now.setdefault(name, was)
+    _watch_saves(bool(_hidden_now))
     return hidden
 
 
 def restore_meshes(hidden):
     """Show the meshes `hide_deforming_meshes` hid as they were."""
-    for name, was_hidden in hidden.items():
-        mesh = bpy.data.objects.get(name)
-        if mesh is not None:
-            mesh.hide_viewport = was_hidden
+    _set_hidden(hidden)
+    for name in hidden:
+        _hidden_now.pop(name, None)
+    _watch_saves(bool(_hidden_now))

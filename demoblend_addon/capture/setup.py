@@ -16,9 +16,10 @@ import bpy
 from ..devices.replay import ReplaySource
 from ..devices.takefile import TAKE_SUFFIX
 from ..mapping_adapter import TRACKERS, VEST
-from .calibration_store import has_stored_calibration, stored_or_none
+from .calibration_store import has_stored_calibration, stored_gloves_or_empty, stored_or_none
 from .common import CaptureError, load_take, take_directory, take_kind, take_setup, timestamp, unique_path, \
     user_directory
+from .offline import normalise_take_gloves
 from .session import LiveSession, SessionConfig
 
 
@@ -39,15 +40,18 @@ def _parse_name_map(text, key_type=str):
     return out or None
 
 
-def sources_from_settings(settings):
-    """Device sources configured in the scene's DemoBlend capture settings (not started)."""
+def sources_from_settings(settings, gloves=None):
+    """Device sources configured in the scene's DemoBlend capture settings (not started).
+
+    gloves: {glove channel: open/fist readings} (the armature's): a replayed take's raw
+    glove readings are normalised through them, as `demoblend.stream(take=...)` does."""
     from ..devices import serial_sources, vmc, vrpn, wiimote  # device modules load when first streamed
 
     sources = []
     if settings.use_replay:
         speed = settings.replay_speed if settings.replay_speed > 0 else None
-        sources.append(ReplaySource(load_take(bpy.path.abspath(settings.replay_path)), speed=speed,
-                                    loop=settings.replay_loop))
+        take = normalise_take_gloves(load_take(bpy.path.abspath(settings.replay_path)), gloves or {})
+        sources.append(ReplaySource(take, speed=speed, loop=settings.replay_loop))
     if settings.use_vmc:
         sources.append(vmc.VMCSource(address=settings.vmc_address or vmc.DEFAULT_ADDRESS, port=settings.vmc_port,
                                      mapping=_parse_name_map(settings.vmc_mapping)))
@@ -103,7 +107,7 @@ def session_from_settings(context, obj, **changes):
     """A LiveSession for the scene's configured devices on `obj` (not started); `changes`
     replace fields of its config (`push_undo=False` for a script)."""
     settings = context.scene.demoblend_capture
-    sources = sources_from_settings(settings)
+    sources = sources_from_settings(settings, stored_gloves_or_empty(obj))
     config = replace(session_config(settings, obj, sources), **changes)
     session = LiveSession(obj, sources, config)
     if config.calibration is None and has_stored_calibration(obj):

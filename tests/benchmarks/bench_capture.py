@@ -19,7 +19,6 @@ Run `python tests/benchmarks/bench_capture.py` with a venv's Python that has `bp
 Prints a table and writes out/bench/capture.json. Timings are reported, never asserted.
 """
 
-import json
 import os
 import pathlib
 import statistics
@@ -30,9 +29,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from bars import write_results  # noqa: E402
 from sample_rigs import headless  # noqa: E402
 
-OUT = ROOT / "out" / "bench"
 TAKES = ROOT / "sample_rigs" / "takes"
 NS = 1_000_000_000
 RECORD_MINUTES = 10.0
@@ -52,7 +51,7 @@ def bench_live(m, obj, take):
     mapping = m.capture.mapping_for_take(obj, take)
     calibration, _tpose, _how = m.capture.calibrate_from_take(mapping, take)
     mapping.calibration = calibration
-    bridge = m.rig.RigBridge(obj)
+    bridge = m.rig_targets.capture_rig(obj, m.capture.armature_bone_map(obj))  # what a session writes through
     frames = {}
     glove = None
     pose_kind, scalar_kind = m.sample.Kind.POSE, m.sample.Kind.SCALARS
@@ -205,6 +204,7 @@ def main():
     class m:  # noqa: N801 - a namespace of the extension's modules
         capture = importlib.import_module(f"{package}.demoblend_addon.capture")
         rig = importlib.import_module(f"{package}.demoblend_addon.rig")
+        rig_targets = importlib.import_module(f"{package}.demoblend_addon.rig_targets")
         sample = importlib.import_module(f"{package}.demoblend_addon.devices.sample")
         recording = importlib.import_module(f"{package}.demoblend_addon.recording")
         takefile = importlib.import_module(f"{package}.demoblend_addon.devices.takefile")
@@ -255,9 +255,7 @@ def main():
     print(f"DemoBlend capture benchmark (Blender {results['blender']}, Python {results['python']})")
     for name, value, bar in rows:
         print(f"  {name:<{width}}  {value:>22}  {bar}")
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "capture.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
-    print(f"wrote {OUT / 'capture.json'}")
+    write_results("capture.json", results)  # merged: other scripts add their keys to the same file
     return 0
 
 

@@ -13,6 +13,7 @@ from mathutils import Matrix, Vector
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "rig_profiles"))
 import rig_specs  # noqa: E402
+import rig_variants  # noqa: E402
 
 PN_BVH = ROOT / "tests" / "data" / "pn-gestures" / "pointhere2.bvh"
 
@@ -134,6 +135,21 @@ def test_rigify_generated_rig_maps_def_bones(rigify_generated_file, bone_map):
     assert stored.rest_pose == "A_POSE"
 
 
+def test_detection_says_a_generated_rigify_rig_streams_through_its_controls_and_its_org_bones_would_not(
+        rigify_generated_file, bone_map):
+    bpy.ops.wm.open_mainfile(filepath=str(rigify_generated_file))
+    rig = bpy.data.objects["rig"]
+    _make_active(rig)
+    _detect(rig)
+    kind, text = bone_map.how_it_streams(rig)
+    assert kind == "CONTROLS" and "controls" in text
+    # the ORG- bones are all found by name, but constraints move them and no control set is known
+    bpy.context.scene.demoblend.armature = rig
+    assert bpy.ops.demoblend.bone_map_detect(profile="rigify_org") == {"FINISHED"}
+    kind, text = bone_map.how_it_streams(rig)
+    assert kind == "CONSTRAINED" and "ORG-" in text and "follow constraints" in text
+
+
 def test_mixamo_rig(bone_map):
     rig = _build_armature("Mixamo Character", rig_specs.bone_table(rig_specs.mixamo("mixamorig:")))
     stored = _detect(rig)
@@ -147,16 +163,7 @@ def test_mixamo_rig(bone_map):
 
 def test_mixamo_names_on_the_sample_rig(sample_rig, bone_map, humanoid):
     """The sample rig renamed as Mixamo names it (mixamorig1: prefix): same bones, same rolls."""
-    renames = {"hips": "Hips", "spine_01": "Spine", "spine_02": "Spine1", "spine_03": "Spine2",
-               "neck": "Neck", "head": "Head"}
-    for s, side in (("L", "Left"), ("R", "Right")):
-        renames.update({f"clavicle.{s}": f"{side}Shoulder", f"upper_arm.{s}": f"{side}Arm",
-                        f"forearm.{s}": f"{side}ForeArm", f"hand.{s}": f"{side}Hand",
-                        f"thigh.{s}": f"{side}UpLeg", f"shin.{s}": f"{side}Leg", f"foot.{s}": f"{side}Foot",
-                        f"toe.{s}": f"{side}ToeBase"})
-        for finger in ("thumb", "index", "middle", "ring", "pinky"):
-            for k in (1, 2, 3):
-                renames[f"{finger}_{k:02d}.{s}"] = f"{side}Hand{finger.capitalize()}{k}"
+    renames = rig_variants.MIXAMO_NAMES
     for old, new in renames.items():
         sample_rig.data.bones[old].name = f"mixamorig1:{new}"
     stored = _detect(sample_rig)
@@ -394,7 +401,7 @@ def _draw_rig_panel():
     return ui_layout.draw(bpy.types.DEMOBLEND_PT_rig)
 
 
-def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map):
+def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map, rp):
     log = _draw_rig_panel()
     assert ("operator", "demoblend.bone_map_detect") in log
     assert ("template_list", "roles") not in log  # nothing to list before detection
@@ -405,7 +412,7 @@ def test_rig_panel_draws_the_map_and_the_missing_roles(sample_rig, bone_map):
     assert ("prop", "rest_pose") in log and ("template_list", "roles") in log
     assert {("operator property", f"demoblend.bone_map_spine_edit.action={action}")
             for action in ("ADD", "REMOVE")} <= set(log)
-    assert any(kind == "label" and "Missing 1 of 42" in text for kind, text in log)
+    assert any(kind == "label" and f"Missing 1 of {len(rp.ROLES)}" in text for kind, text in log)
     assert ("label", "hand.R") in log
     # one row of the list, as the UIList draws it
     row_log = []

@@ -1,5 +1,7 @@
 """The sample humanoid: reproducible, the documented size and names, saved and reloaded."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,25 @@ def test_main_panel_draws_the_character_and_its_takes(ext, sample_rig):
     bpy.context.scene.demoblend.armature = None
     log = ui_layout.draw(bpy.types.DEMOBLEND_PT_main)
     assert ("operator", "demoblend.sample_rig_add") in log
+
+
+def test_the_body_mesh_deforms_with_the_armature(ext, sample_rig):
+    body = next(o for o in bpy.data.objects if o.type == "MESH" and o.parent == sample_rig)
+    assert any(m.type == "ARMATURE" and m.object == sample_rig for m in body.modifiers)
+    assert {g.name for g in body.vertex_groups} == {b.name for b in sample_rig.data.bones}
+    hand = sample_rig.pose.bones["hand.R"]
+    group = body.vertex_groups["hand.R"].index
+    vertex = next(v for v in body.data.vertices if any(g.group == group for g in v.groups))
+    rest = body.matrix_world @ vertex.co
+    offset = (sample_rig.matrix_world @ hand.matrix).inverted() @ rest  # the vertex in the hand's frame
+    # lift the right arm 60° and bend the elbow
+    from mathutils import Quaternion
+    sample_rig.pose.bones["upper_arm.R"].rotation_quaternion = Quaternion((0.0, 1.0, 0.0), math.radians(60.0))
+    sample_rig.pose.bones["forearm.R"].rotation_quaternion = Quaternion((0.0, 0.0, 1.0), math.radians(40.0))
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = body.evaluated_get(depsgraph)
+    moved = evaluated.matrix_world @ evaluated.data.vertices[vertex.index].co
+    expected = sample_rig.matrix_world @ hand.matrix @ offset
+    assert (moved - expected).length < 0.003, "the vertex near the right hand follows the hand"
+    assert (moved - rest).length > 0.2, "and the hand really moved"

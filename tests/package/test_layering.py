@@ -25,6 +25,7 @@ PURE_CORE_MODULES = (
     "demoblend_addon.rig_profiles",      # bone-naming profiles, detection (the role vocabulary's user)
     "demoblend_addon.recording",         # the sample buffer, timebase and resampling
     "demoblend_addon.mapping_adapter",   # the capture session's solver adapter (sources -> mapper)
+    "demoblend_addon.role_skeleton",     # the role tree the mappers solve on, and back onto the rig's bones
     "demoblend_addon.commands",          # the controller command table
     "demoblend_addon.errors",
     "demoblend_addon.version",

@@ -36,7 +36,7 @@ def _sample():
 
 def test_roles_are_the_sample_rigs_bone_map_roles():
     assert rp.ROLES == tuple(humanoid.BONE_MAP)
-    assert len(rp.ROLES) == 4 + 2 * 4 + 2 * 15
+    assert len(rp.ROLES) == 4 + 2 * 4 + 2 * 3 + 2 * 15
     assert rp.CHAIN_ROLES == {"spine"}
 
 
