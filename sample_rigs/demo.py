@@ -51,8 +51,16 @@ def main(argv=None):
     bpy.ops.demoblend.bone_map_detect()
     print(f"  bone map: profile '{rig.data.demoblend_bone_map.profile}'")
 
+    output = pathlib.Path(args.output).resolve()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    # each performer's calibration goes to its own file beside the demo, not to the user folder
+    capture_settings = scene.demoblend_capture
+    capture_settings.save_performer_file = True
+    capture_settings.calibration_directory = str(output.parent / "performers")
+
     takes = sorted(pathlib.Path(args.takes).glob("*.dbtake"))
     for take in takes:
+        capture_settings.performer = _performer_of(take)
         before = set(bpy.data.actions)
         t0 = time.perf_counter()
         bpy.ops.demoblend.stream(take=str(take), record=True, calibration="TAKE", speed=0.0)
@@ -67,8 +75,6 @@ def main(argv=None):
     failures = [] if len(scene.demoblend.clusters) == len(takes) else [
         f"{len(takes)} takes made {len(scene.demoblend.clusters)} clusters"]
 
-    output = pathlib.Path(args.output).resolve()
-    output.parent.mkdir(parents=True, exist_ok=True)
     from sample_rigs import demo_training
 
     training = demo_training.run(scene, output.parent)
@@ -86,6 +92,17 @@ def main(argv=None):
     for failure in failures:
         print(f"  FAILED: {failure}")
     return 1 if failures else 0
+
+
+def _performer_of(take):
+    """Whose calibration a take makes: the performer its header names, else one per take (its
+    file name), so processing several takes never overwrites one performer file with another."""
+    sys.path.insert(0, str(ROOT))
+    from demoblend_addon.devices.takefile import read_take
+
+    performer = (read_take(take).header.get("metadata") or {}).get("performer")
+    name = performer.get("name") if isinstance(performer, dict) else performer
+    return name.strip() if isinstance(name, str) and name.strip() else take.stem
 
 
 def _error_text(kind, error):

@@ -265,8 +265,18 @@ def _sheet(tiles, columns, path):
 
 
 def contact_sheet(scene, rig, rows, out_dir, columns=3):
-    """poses.png: each hand-picked bake at its parameterization frame, the target in red."""
-    body = _stand_in_body(rig)
+    """poses.png: each hand-picked bake at its parameterization frame, the target in red.
+
+    The rig's own skinned body shows the pose (a stand-in of one box per bone when it has
+    none); every other mesh (the coverage maps) is kept out of the picture.
+    """
+    skinned = [o for o in scene.objects if o.type == "MESH" and any(
+        m.type == "ARMATURE" and m.object == rig for m in o.modifiers)]
+    body = None if skinned else _stand_in_body(rig)
+    others = [o for o in scene.objects if o.type == "MESH" and o not in skinned and o is not body
+              and not o.hide_render]
+    for obj in others:
+        obj.hide_render = True
     # The character faces -Y: the camera stands in front of it, to its right, at chest height.
     chest = rig.matrix_world @ Vector((-0.2, -0.3, 0.95))
     camera = _camera(scene, chest, rig.matrix_world.to_3x3() @ Vector((1.5, -3.0, 0.5)), 3.0)
@@ -287,7 +297,10 @@ def contact_sheet(scene, rig, rows, out_dir, columns=3):
     finally:
         rig.animation_data.action = previous[0]
         scene.frame_set(previous[1])
-        bpy.data.meshes.remove(body.data)
+        for obj in others:
+            obj.hide_render = False
+        if body is not None:
+            bpy.data.meshes.remove(body.data)
         bpy.data.cameras.remove(camera.data)
     return pathlib.Path(out_dir) / "poses.png"
 
