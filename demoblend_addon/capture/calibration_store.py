@@ -224,10 +224,10 @@ def _glove_entry(fields, channel, value):
     entry = _Fields(fields.where, value, f"{fields.prefix}{channel}.")
     for pose in ("open", "fist"):
         readings = entry.get(pose, False)
-        if readings is _ABSENT or readings is None:  # not captured yet
+        if readings is _ABSENT or readings is None or readings == []:  # not captured yet
             continue
-        if not isinstance(readings, list) or not readings or len(readings) > 64:
-            entry.fail(pose, f"must be a list of 1 to 64 readings, not {_json_type(readings)}")
+        if not isinstance(readings, list) or len(readings) > 64:
+            entry.fail(pose, f"must be a list of up to 64 readings, not {_json_type(readings)}")
         for k, reading in enumerate(readings):
             entry.number(f"{pose}[{k}]", -MAX_ABS_SCALAR, MAX_ABS_SCALAR, value=reading)
 
