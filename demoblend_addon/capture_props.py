@@ -23,6 +23,13 @@ _POSITION_PARTS = (
     ("spine", "Spine", "A spine tracker (VMC/VRPN) places the root"),
 )
 
+# What an arm the vest has no sensors for does (mapping_adapter.UNTRACKED_ARM_MODES).
+_UNTRACKED_ARMS = (
+    ("RELAXED", "Relaxed", "Hang beside the body, the elbow a little bent"),
+    ("REST", "Rest Pose", "Keep the rig's rest pose (a T-pose rig holds its arm out)"),
+    ("HOLD", "Hold", "Keep the pose the arm had when the stream started"),
+)
+
 
 class DemoBlendCaptureSettings(bpy.types.PropertyGroup):
     # -- replay ------------------------------------------------------------------------
@@ -62,6 +69,9 @@ class DemoBlendCaptureSettings(bpy.types.PropertyGroup):
     vest_position_part: bpy.props.EnumProperty(
         name="Position Tracker", description="Which position tracker, if any, places the vest's root",
         items=_POSITION_PARTS, default="NONE")
+    vest_untracked_arms: bpy.props.EnumProperty(
+        name="Untracked Arm", description="What an arm without vest sensors does",
+        items=_UNTRACKED_ARMS, default="RELAXED")
     use_glove: bpy.props.BoolProperty(name="Data Glove", description="A data glove on a serial port")
     glove_port: bpy.props.StringProperty(name="Port", description="Serial port of the glove")
     glove_protocol: bpy.props.EnumProperty(name="Protocol", items=_GLOVE_PROTOCOLS, default="5DT")

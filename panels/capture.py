@@ -50,7 +50,7 @@ class DEMOBLEND_PT_capture_devices(_CapturePanel, bpy.types.Panel):
         _device(body, settings, "use_replay", "replay_path", "replay_speed", "replay_loop")
         _device(body, settings, "use_vmc", "vmc_address", "vmc_port", "vmc_mapping")
         _device(body, settings, "use_vrpn", "vrpn_device", "vrpn_sensor_map")
-        _device(body, settings, "use_vest", "vest_port", "vest_position_part")
+        _device(body, settings, "use_vest", "vest_port", "vest_position_part", "vest_untracked_arms")
         _device(body, settings, "use_glove", "glove_port", "glove_protocol", "glove_hand")
         _device(body, settings, "use_imu", "imu_port", "imu_channel")
         box = body.box()

@@ -76,6 +76,7 @@ class SessionConfig:
     tracker_point_offsets: dict = None  # the marker set-up sheet (tracker -> body point offsets)
     cluster: str = ""                   # each take becomes an example of this cluster ('': the active one; None: none)
     cluster_gesture: str = ""           # the gesture of that cluster when it is made for the takes
+    untracked_arms: str = "RELAXED"     # an arm the vest has no sensors for: RELAXED, REST or HOLD (its pose at start)
 
 
 @dataclass
@@ -145,8 +146,10 @@ class LiveSession(TakeRecording, GloveCalibration):
         self.kind = config.kind
         self.rest_pose_kind = obj.data.demoblend_bone_map.rest_pose
         self.messages = []         # (level, text) for the operator to report
+        held = self.bridge.read_pose(obj)[0] if config.untracked_arms == "HOLD" else None
         self.mapping = Mapping(self.bridge.skeleton, self.bone_map, self.kind, None, self.rest_pose_kind,
-                               config.position_part, config.tracker_point_offsets)
+                               config.position_part, config.tracker_point_offsets,
+                               untracked_arms=config.untracked_arms, held_rotations=held)
         calibration = config.calibration
         if calibration is not None:
             try:

@@ -100,7 +100,8 @@ def session_config(settings, obj, sources):
         kind=kind, calibration=stored_or_none(obj, kind), raw_take_path=raw,
         take_prefix=settings.take_prefix or "Take", hide_meshes=settings.hide_deforming_meshes,
         performer=settings.performer, performer_path=performer_file_path(settings), source_types=types,
-        take_file=take_file if not live else None, position_part=position_part, tracker_point_offsets=offsets)
+        take_file=take_file if not live else None, position_part=position_part, tracker_point_offsets=offsets,
+        untracked_arms=settings.vest_untracked_arms)
 
 
 def session_from_settings(context, obj, **changes):

@@ -427,6 +427,35 @@ def test_with_a_vest_the_arms_without_a_sensor_hang_beside_the_body_at_every_fra
     assert np.all(np.abs(hand - shoulder) < 0.15)
 
 
+def test_the_untracked_arm_mode_is_a_scene_setting_and_hold_keeps_the_pose_at_start(m):
+    assert bpy.ops.demoblend.sample_rig_add() == {"FINISHED"}
+    rig = bpy.context.view_layer.objects.active
+    _detect(rig)
+    assert bpy.ops.demoblend.calibrate(take=str(VEST)) == {"FINISHED"}
+    settings = bpy.context.scene.demoblend_capture
+    settings.use_replay, settings.replay_path, settings.replay_speed = True, str(VEST), 0.0
+    settings.vest_untracked_arms = "HOLD"
+    held = mathutils.Quaternion((0.9, 0.3, 0.2, -0.1)).normalized()
+    arm = rig.pose.bones["upper_arm.L"]
+    arm.rotation_mode = "QUATERNION"
+    arm.rotation_quaternion = held
+    session = m.capture.session_from_settings(bpy.context, rig, push_undo=False)
+    assert session.mapping.kind == "vest" and session.mapping.untracked_arms == "HOLD"
+    session.start()
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (session.status and session.status[0].received > 200):
+            assert time.monotonic() < deadline, "the replay did not stream"
+            session.pump()
+            time.sleep(0.001)
+        spine_moved = rig.pose.bones["spine_01"].rotation_quaternion.angle > 1e-4
+        assert spine_moved and arm.rotation_quaternion.rotation_difference(held).angle < 1e-4
+    finally:
+        session.stop("done")
+    settings.vest_untracked_arms = "RELAXED"
+    assert m.capture.session_from_settings(bpy.context, rig).mapping.untracked_arms == "RELAXED"
+
+
 def _vest_frames_without_arms(m, rig, action, mapping):
     rec = m.recording
     take = m.capture.load_take(VEST)
