@@ -38,7 +38,7 @@ from .cover import Cover, CoverHint
 from .errors import SolverError
 from .optimize import FD_STEP, get_optimizer, jacobian_rows, levenberg_marquardt, levenberg_marquardt_one
 from .pose import WorldPose
-from .rbf import default_sigma, project_weights, rbf_weights
+from .rbf import RbfKernel, project_weights, rbf_weights
 
 # Coefficients of the rotation matrix (row-major, 9) in the 16 products q_a q_b of an
 # unnormalised quaternion (w, x, y, z); dividing by |q|^2 makes it exact for any length,
@@ -393,7 +393,20 @@ def _count(name, value, minimum=0):
     return int(number)
 
 
-_SIGMA_CACHE_SIZE = 4096  # chosen-example tuples per blender, then the cache starts over
+class _PerTuple(dict):
+    """What is built once per chosen example tuple (k,), in order (a target moving over the
+    cover keeps choosing the same few tuples); bounded: full, it starts over."""
+
+    SIZE = 4096
+
+    def get_or_build(self, indices, build):
+        key = indices.tobytes()
+        value = self.get(key)
+        if value is None:
+            if len(self) >= self.SIZE:
+                self.clear()
+            value = self[key] = build(indices)
+        return value
 
 
 class InverseBlender:
@@ -464,7 +477,7 @@ class InverseBlender:
         # |sqrt(c n) r|^2 at the tolerance, per constraint: the single-constraint stop test.
         self.residual_limits = (self.tolerance * self.scales) ** 2
         self.cover = Cover(self.constraints, self.example_world)
-        self._sigmas = {}  # default RBF sigma per chosen example tuple (see `_rbf_start`)
+        self._kernels = _PerTuple()  # factorised RBF kernel per chosen example tuple (`_rbf_start`)
 
     def subset(self, indices, k=None, name=None):
         """An InverseBlender of some of the cluster's examples, from what this one prepared.
@@ -537,18 +550,15 @@ class InverseBlender:
         return d2.argsort(axis=1, kind="stable")[:, :self.k], tf
 
     def _rbf_start(self, indices, target_features):
-        features = self.example_features[indices]
-        sigma = self.sigma
-        if sigma is None and len(indices) == 1:
-            # The default sigma depends only on which examples (in which order) were chosen;
-            # a target moving over the cover keeps choosing the same few tuples.
-            key = indices[0].tobytes()
-            sigma = self._sigmas.get(key)
-            if sigma is None:
-                if len(self._sigmas) >= _SIGMA_CACHE_SIZE:
-                    self._sigmas.clear()
-                sigma = self._sigmas[key] = default_sigma(features)
-        return project_weights(rbf_weights(features, target_features, sigma))
+        """Projected RBF weights (T, k) of the chosen examples `indices` (T, k) at the targets."""
+        if len(indices) == 1:
+            # The kernel (sigma included) depends only on which examples, in which order, were
+            # chosen: factorised once per tuple, a query costs its kernel row and one solve
+            # (the floats of `rbf_weights`).
+            kernel = self._kernels.get_or_build(
+                indices[0], lambda chosen: RbfKernel(self.example_features[chosen], self.sigma))
+            return project_weights(kernel.weights(target_features[0]))[None]
+        return project_weights(rbf_weights(self.example_features[indices], target_features, self.sigma))
 
     def _warm_weights(self, indices, warm_starts):
         """Warm-start weights mapped onto `indices` (T, k); rows without overlap are NaN."""
@@ -557,8 +567,11 @@ class InverseBlender:
             if warm is None:
                 continue
             w_idx, w_w = (warm.indices, warm.weights) if hasattr(warm, "weights") else warm
-            lookup = dict(zip(np.asarray(w_idx).tolist(), np.asarray(w_w, dtype=float).tolist()))
-            mapped = np.array([lookup.get(i, 0.0) for i in indices[t].tolist()])
+            w_idx, w_w = np.asarray(w_idx).reshape(-1), np.asarray(w_w, dtype=float).reshape(-1)
+            if w_idx.shape != w_w.shape:
+                raise SolverError(f"warm start: {w_idx.size} example indices but {w_w.size} weights")
+            # Each chosen example's warm weight (0 when the warm start does not have it).
+            mapped = np.where(indices[t][:, None] == w_idx, w_w, 0.0).sum(axis=1)
             total = mapped.sum()
             if total > 1e-12 and (mapped >= 0.0).all():
                 out[t] = mapped / total

@@ -15,7 +15,7 @@ A tiny ridge (1e-10 relative) keeps K invertible when two examples coincide.
 
 import numpy as np
 
-from ._linalg import solve_small
+from ._linalg import factor_small, solve_factored, solve_small
 from .errors import SolverError
 
 
@@ -64,26 +64,69 @@ def rbf_weights(features, query, sigma=None, ridge=1e-10):
 
     Batched over leading dimensions; sigma scalar or (...,), default `default_sigma`. The
     weights are raw interpolation weights: they sum to about one but may be negative or
-    above one away from the examples (see `project_weights`).
+    above one away from the examples (see `project_weights`). Many queries of one set of
+    examples: `RbfKernel`.
     """
     features = np.asarray(features, dtype=float)
     query = np.asarray(query, dtype=float)
-    if features.ndim < 2 or features.shape[-2] < 1:
-        raise SolverError("RBF interpolation needs at least one example")
-    if not np.all(np.isfinite(query)):
-        raise SolverError("RBF query contains NaN or infinite values")
-    d2 = _sq_distances(features, features)
-    if sigma is None:
-        sigma = _sigma_from_sq_distances(d2)
-    sigma2 = (np.asarray(sigma, dtype=float) ** 2)[..., None, None]
-    k = features.shape[-2]
-    kernel = np.exp(-d2 / sigma2)
-    kernel += ridge * _identity(k)
-    at_query = np.exp(-_sq_distances(query[..., None, :], features)[..., 0, :] / sigma2[..., 0])
+    _check_features(features)
+    _check_query(query)
+    kernel, sigma2 = _kernel(features, sigma, ridge)
+    at_query = _at_query(features, query, sigma2)
     # K is symmetric: w = A^T k(q) = K^-1 k(q).
     if kernel.ndim == 3 and kernel.shape[0] == 1:
         return solve_small(kernel[0], at_query[0])[None]  # one target: skip numpy's batched wrapper
     return np.linalg.solve(kernel, at_query[..., None])[..., 0]
+
+
+class RbfKernel:
+    """`rbf_weights` of one set of k examples split in two: the kernel, factorised once here,
+    and a per-query solve (`weights`), with the same floats as `rbf_weights` gives.
+
+    features (k, d); sigma None = `default_sigma`. Worth it when the same examples are
+    queried again and again (a target moving over the cover keeps choosing them).
+    """
+
+    __slots__ = ("features", "sigma", "_sigma2", "_factor")
+
+    def __init__(self, features, sigma=None, ridge=1e-10):
+        self.features = np.asarray(features, dtype=float)
+        _check_features(self.features)
+        kernel, self._sigma2 = _kernel(self.features, sigma, ridge)
+        self.sigma = float(np.sqrt(self._sigma2[0, 0]))
+        self._factor = factor_small(kernel)
+
+    def weights(self, query):
+        """Raw weights (k,) at one query (d,) (see `rbf_weights`)."""
+        query = np.asarray(query, dtype=float)
+        _check_query(query)
+        return solve_factored(self._factor, _at_query(self.features, query, self._sigma2))
+
+
+def _check_features(features):
+    if features.ndim < 2 or features.shape[-2] < 1:
+        raise SolverError("RBF interpolation needs at least one example")
+
+
+def _check_query(query):
+    if not np.all(np.isfinite(query)):
+        raise SolverError("RBF query contains NaN or infinite values")
+
+
+def _kernel(features, sigma, ridge):
+    """The ridged kernel matrix (..., k, k) of features (..., k, d) and sigma^2 (..., 1, 1)."""
+    d2 = _sq_distances(features, features)
+    if sigma is None:
+        sigma = _sigma_from_sq_distances(d2)
+    sigma2 = (np.asarray(sigma, dtype=float) ** 2)[..., None, None]
+    kernel = np.exp(-d2 / sigma2)
+    kernel += ridge * _identity(features.shape[-2])
+    return kernel, sigma2
+
+
+def _at_query(features, query, sigma2):
+    """The kernel row (..., k) of query (..., d) against features (..., k, d)."""
+    return np.exp(-_sq_distances(query[..., None, :], features)[..., 0, :] / sigma2[..., 0])
 
 
 def project_weights(weights):

@@ -13,9 +13,20 @@ of the running capture session, if one is connected, rumbles briefly -- the pape
 haptic feedback. The WiiMote's D-pad moves the followed target in the view plane and its
 `1` button switches the D-pad's up/down between height and depth (`TARGET_COMMANDS`).
 
+Tilt: `+` switches tilt steering on and off (`target_tilt_toggle`). While it is on, the
+WiiMote's accelerometer samples (Kind.ACCEL, in g, from the running capture session) move
+the target in the view plane at a rate proportional to the tilt beyond a dead zone (see
+`tilt_rates`): roll (right side down) moves it right, pitch (the IR end up) moves it up
+-- or away from the viewer while `1` has the up/down on depth. The samples are collected
+as they arrive (a sink on the session's sources, in their reader thread) and applied in
+`FollowSession.update()` on the main thread, integrated over their own timestamps, so the
+distance does not depend on the timer's rate.
+
 `FollowJob` runs a session on the house modal runner (`modal_runner.ModalJob`).
 """
 
+import math
+import threading
 import time
 
 import numpy as np
@@ -25,6 +36,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .. import commands, modal_runner
+from ..devices.sample import FLAG_STALE, FLAG_UNTRACKED, Kind
 from .bake import blended_motion
 from .problem import training_setup
 
@@ -32,6 +44,19 @@ from .problem import training_setup
 RUMBLE_S = 0.2
 #: metres the target moves per D-pad press
 NUDGE_M = 0.02
+#: tilt (degrees from level, pitch or roll) below which the target does not move
+TILT_DEAD_ZONE_DEG = 10.0
+#: tilt at which the target moves at full rate (more tilt: no faster)
+TILT_FULL_DEG = 45.0
+#: metres per second at full tilt
+TILT_SPEED_M_S = 0.3
+#: a gap between two accelerometer samples longer than this counts as this long (a dropped
+#: link must not throw the target across the room)
+TILT_MAX_GAP_S = 0.1
+# An accelerometer reading this far from 1 g is a shake or a swing, not a tilt: left out.
+_TILT_G_RANGE = (0.5, 1.5)
+# Samples kept between two updates at most (10 s of a 100 Hz WiiMote).
+_TILT_PENDING_MAX = 1000
 # Directions the ray-parity test casts along: skewed so rays rarely graze edges exactly.
 _RAY = Vector((0.5773, 0.5774, 0.5773)).normalized()
 
@@ -84,6 +109,107 @@ def rumble(duration_s=RUMBLE_S):
     return False
 
 
+def tilt_rates(accel_g):
+    """(right, up) rates in m/s of one accelerometer reading (ax, ay, az) in g, or None.
+
+    The controller's axes (devices/wiimote.py): +X towards its left side with the buttons
+    up, +Y towards the IR camera, +Z out of the button face; at rest, level and buttons up,
+    it reads (0, 0, 1). Roll = asin(ax / |a|) (right side down: positive), pitch =
+    asin(ay / |a|) (IR end up: positive). Each moves the target at TILT_SPEED_M_S times
+    (|angle| - TILT_DEAD_ZONE_DEG) / (TILT_FULL_DEG - TILT_DEAD_ZONE_DEG), clipped to [0, 1],
+    with the angle's sign; zero inside the dead zone. None for a reading that is not finite
+    or not about 1 g (shaken: not a tilt).
+    """
+    try:
+        ax, ay, az = (float(v) for v in accel_g)
+    except (TypeError, ValueError):
+        return None
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    if not (math.isfinite(norm) and _TILT_G_RANGE[0] <= norm <= _TILT_G_RANGE[1]):
+        return None
+
+    def rate(component):
+        angle = math.degrees(math.asin(max(-1.0, min(1.0, component / norm))))
+        share = (abs(angle) - TILT_DEAD_ZONE_DEG) / (TILT_FULL_DEG - TILT_DEAD_ZONE_DEG)
+        return math.copysign(TILT_SPEED_M_S * min(max(share, 0.0), 1.0), angle)
+
+    return rate(ax), rate(ay)
+
+
+class TiltFeed:
+    """The WiiMote accelerometer samples of the running capture session, as target motion.
+
+    `attach(session)` adds a sink to the session's sources that keeps the ACCEL samples of
+    its WiiMotes (by their source type, `commands.controller_kind`) while steering is on;
+    `take_displacement()` (main thread) integrates what came in since the last call into a
+    (right, up) distance in metres: each sample's rates over the time since the previous
+    sample (at most TILT_MAX_GAP_S). Stale, untracked and implausible samples move nothing.
+    """
+
+    def __init__(self):
+        self.enabled = False
+        self._lock = threading.Lock()
+        self._pending = []
+        self._last_t_ns = None
+        self._session = None
+        # One bound method, kept: sources remove a sink by identity, and every attribute
+        # access would make a new one.
+        self.sink = self._keep
+
+    def toggle(self, session):
+        """Steering on (listening to `session`'s sources) or off; False without a session."""
+        if self.enabled:
+            self.detach()
+            return True
+        if session is None:
+            return False
+        self.attach(session)
+        return True
+
+    def attach(self, session):
+        self.detach()
+        self._session = session
+        self._last_t_ns = None
+        self.enabled = True
+        for source in session.sources:
+            source.add_sink(self.sink)
+
+    def detach(self):
+        if self._session is not None:
+            for source in self._session.sources:
+                source.remove_sink(self.sink)
+        self._session = None
+        self.enabled = False
+        with self._lock:
+            self._pending = []
+
+    def _keep(self, sample):
+        # In the source's reader thread: keep the sample, nothing else.
+        if sample.kind is Kind.ACCEL and self._session is not None and commands.controller_kind(
+                self._session.source_types.get(sample.source)) == commands.WIIMOTE:
+            with self._lock:
+                self._pending.append(sample)
+                if len(self._pending) > _TILT_PENDING_MAX:  # nobody applying them (no ticks): keep the newest
+                    del self._pending[:-_TILT_PENDING_MAX]
+
+    def take_displacement(self):
+        """(right, up) metres the samples since the last call move the target."""
+        with self._lock:
+            samples, self._pending = self._pending, []
+        right = up = 0.0
+        for sample in sorted(samples, key=lambda s: s.t_host_ns):
+            previous, self._last_t_ns = self._last_t_ns, sample.t_host_ns
+            if previous is None or sample.flags & (FLAG_STALE | FLAG_UNTRACKED):
+                continue
+            rates = tilt_rates(sample.data)
+            if rates is None:
+                continue
+            dt = min(max(sample.t_host_ns - previous, 0) * 1e-9, TILT_MAX_GAP_S)
+            right += rates[0] * dt
+            up += rates[1] * dt
+        return right, up
+
+
 class FollowSession:
     """One cluster following one target Empty (see the module docstring)."""
 
@@ -100,6 +226,7 @@ class FollowSession:
         self.rumbles = 0
         self.last_solve_ms = 0.0
         self._loop_t0 = time.perf_counter()
+        self.tilt = TiltFeed()
         self.probe = EnvironmentProbe(environment, context.evaluated_depsgraph_get()) if environment else None
         anim_data = spec.armature.animation_data
         self.stashed_action = anim_data.action if anim_data is not None else None
@@ -116,6 +243,10 @@ class FollowSession:
         target = self.target
         if target is None:
             raise RuntimeError(f"the target '{self.target_name}' was deleted")
+        right, up = self.tilt.take_displacement()
+        if right or up:
+            move_target(target, right, up)
+            context.view_layer.update()  # the matrix below is the moved one
         matrix = target.matrix_world.copy()
         moved = self.matrix is None or any(
             abs(a - b) > 1e-7 for row_a, row_b in zip(matrix, self.matrix) for a, b in zip(row_a, row_b))
@@ -162,7 +293,8 @@ class FollowSession:
         return text
 
     def finish(self, restore=True):
-        """Give the armature its Action back (when `restore`)."""
+        """Stop listening to the WiiMote's tilt; give the armature its Action back (when `restore`)."""
+        self.tilt.detach()
         if restore and self.stashed_action is not None:
             anim_data = self.spec.armature.animation_data_create()
             anim_data.action = self.stashed_action
@@ -236,7 +368,7 @@ class FollowJob(modal_runner.ModalJob):
 _depth_mode = [False]
 
 
-def _view_axes():
+def view_axes():
     """(right, up, forward) of the first 3D viewport's view (world axes without one)."""
     screen = getattr(bpy.context, "screen", None)
     for area in screen.areas if screen else ():
@@ -246,6 +378,16 @@ def _view_axes():
     return Vector((1, 0, 0)), Vector((0, 0, 1)), Vector((0, 1, 0))
 
 
+def move_target(target, right, up):
+    """Move `target` `right` metres along the view's right and `up` along its up (along its
+    forward while the D-pad's up/down is on depth)."""
+    axis_right, axis_up, forward = view_axes()
+    target.location += axis_right * right + (forward if _depth_mode[0] else axis_up) * up
+
+
+_NUDGES = {"left": (-1.0, 0.0), "right": (1.0, 0.0), "up": (0.0, 1.0), "down": (0.0, -1.0)}
+
+
 def _nudge(direction):
     def run(_press):
         if not _active:
@@ -253,12 +395,19 @@ def _nudge(direction):
         target = _active[-1].target
         if target is None:
             return False
-        right, up, forward = _view_axes()
-        step = {"left": -right, "right": right, "up": forward if _depth_mode[0] else up,
-                "down": -forward if _depth_mode[0] else -up}[direction]
-        target.location += step * NUDGE_M
+        right, up = _NUDGES[direction]
+        move_target(target, right * NUDGE_M, up * NUDGE_M)
         return True
     return run
+
+
+def _toggle_tilt(_press):
+    """Tilt steering of the followed target on/off (needs a running capture session to turn on)."""
+    if not _active:
+        return False
+    from .. import capture
+
+    return _active[-1].tilt.toggle(capture.active_session())
 
 
 def _toggle_depth(_press):
@@ -272,7 +421,8 @@ def _toggle_depth(_press):
 TARGET_COMMANDS = tuple(
     (f"target_{d}", d, _nudge(d), f"Move the followed target {d} in the view plane") for d in
     ("left", "right", "up", "down")) + (
-    ("target_depth_toggle", "one", _toggle_depth, "Switch the D-pad's up/down between height and depth"),)
+    ("target_depth_toggle", "one", _toggle_depth, "Switch the D-pad's up/down between height and depth"),
+    ("target_tilt_toggle", "plus", _toggle_tilt, "Steer the followed target by tilting the WiiMote (on/off)"),)
 
 
 @bpy.app.handlers.persistent
@@ -293,5 +443,7 @@ def unregister():
         bpy.app.handlers.load_post.remove(_forget_results)
     for name, _button, _run, _description in TARGET_COMMANDS:
         commands.remove_command(name)
+    for session in _active:
+        session.tilt.detach()  # no sink of this module may stay on a running session's sources
     _active.clear()
     _last_results.clear()

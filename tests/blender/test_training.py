@@ -399,6 +399,106 @@ def test_the_follow_modal_re_solves_on_timer_ticks_the_wiimote_moves_the_target_
     assert not m.follow.rumble()  # no capture session with a controller: nothing to rumble
 
 
+def tilt_take(path, segments, rate_hz=100, t0_ns=1_000_000_000):
+    """A take of a WiiMote's accelerometer alone: per segment (n samples, (ax, ay, az) in g,
+    flags), `rate_hz` apart. Returns the segments' first sample times (ns)."""
+    from demoblend_addon.devices.sample import Kind, Sample
+    from demoblend_addon.devices.takefile import TakeWriter
+
+    samples, starts, t = [], [], t0_ns
+    step = 1_000_000_000 // rate_hz
+    for n, accel, flags in segments:
+        starts.append(t)
+        for _ in range(n):
+            samples.append(Sample("wiimote", "accel", t, None, None, Kind.ACCEL, tuple(accel), flags))
+            t += step
+    with TakeWriter(path, [{"name": "wiimote", "type": "hid.wiimote", "settings": {}}],
+                    metadata={"performer": "tilt test"}, fsync=False) as writer:
+        writer.extend(samples)
+    return starts
+
+
+def test_tilt_rates_follow_the_documented_mapping(m):
+    f = m.follow
+    level = f.tilt_rates((0.0, 0.0, 1.0))
+    assert level == (0.0, 0.0)
+    inside = math.radians(f.TILT_DEAD_ZONE_DEG - 1.0)
+    assert f.tilt_rates((math.sin(inside), 0.0, math.cos(inside))) == (0.0, 0.0)
+    roll = math.radians(30.0)  # right side down: +X (the left side) up
+    right, up = f.tilt_rates((math.sin(roll), 0.0, math.cos(roll)))
+    share = (30.0 - f.TILT_DEAD_ZONE_DEG) / (f.TILT_FULL_DEG - f.TILT_DEAD_ZONE_DEG)
+    assert right == pytest.approx(f.TILT_SPEED_M_S * share) and up == 0.0
+    pitch = math.radians(-70.0)  # the IR end down, beyond full tilt: full rate, downwards
+    assert f.tilt_rates((0.0, math.sin(pitch), math.cos(pitch))) == pytest.approx((0.0, -f.TILT_SPEED_M_S))
+    # not a tilt: shaken (far from 1 g), not finite, not three numbers
+    assert f.tilt_rates((0.0, 2.5, 1.0)) is None
+    assert f.tilt_rates((float("nan"), 0.0, 1.0)) is None
+    assert f.tilt_rates((0.0, 1.0)) is None and f.tilt_rates("xyz") is None
+
+
+def test_tilting_the_wiimote_steers_the_followed_target_from_the_sessions_samples(scene, m, ext, tmp_path):
+    import time
+
+    commands, capture = ext("demoblend_addon.commands"), ext("demoblend_addon.capture")
+    replay, sample = ext("demoblend_addon.devices.replay"), ext("demoblend_addon.devices.sample")
+    f = m.follow
+    s = spec(m, "pointing")
+    setup = m.problem.training_setup(s)
+    start = rig().matrix_world @ Vector(setup.blender.example_targets(1.0)[:2].mean(axis=0))
+    target = empty("Tilted", start)
+    roll, pitch, small = math.radians(30.0), math.radians(60.0), math.radians(f.TILT_DEAD_ZONE_DEG / 2)
+    n = 40
+    # level lead-in (the toggle lands in it), rolled right, pitched up beyond full tilt,
+    # within the dead zone, a shake, an untracked stretch, level again
+    path = tmp_path / "tilt.dbtake"
+    tilt_take(path, [
+        (30, (0.0, 0.0, 1.0), 0),
+        (n, (math.sin(roll), 0.0, math.cos(roll)), 0),
+        (n, (0.0, math.sin(pitch), math.cos(pitch)), 0),
+        (n, (math.sin(small), 0.0, math.cos(small)), 0),
+        (n, (0.0, 2.0, 1.5), 0),
+        (n, (0.0, math.sin(pitch), math.cos(pitch)), sample.FLAG_UNTRACKED),
+        (10, (0.0, 0.0, 1.0), 0),
+    ])
+    take = capture.load_take(path)
+    types, offsets = capture.take_setup(take)
+    source = replay.ReplaySource(take, speed=1.0)  # real time: samples arrive between ticks
+    session = capture.LiveSession(rig(), [source], capture.SessionConfig(
+        source_types=types, tracker_point_offsets=offsets, take_prefix="Tilt", push_undo=False))
+    job = f.FollowJob(lambda context: f.FollowSession(context, s, target))
+    job.start(bpy.context)
+    assert commands.binding("wiimote", "plus", "TRAINING") == "target_tilt_toggle"
+    toggle = commands.Press(None, "target_tilt_toggle", "wiimote", "plus", "wiimote", 0, None)
+    assert not commands.run_press(toggle)  # no capture session yet: nothing to steer with
+    session.start()
+    try:
+        assert commands.run_press(toggle) and job.session.tilt.enabled
+        deadline = time.monotonic() + 30.0
+        while not session.finished:
+            assert time.monotonic() < deadline, session.pop_messages()
+            session.pump()
+            job.step(bpy.context)
+            time.sleep(1.0 / 60.0)
+        job.step(bpy.context)
+    finally:
+        session.stop("done")
+    # each sample's rate over the 10 ms since the one before: the roll moved the target
+    # along the view's right, the pitch along its up; the dead zone, the shake and the
+    # untracked samples moved nothing
+    share = (30.0 - f.TILT_DEAD_ZONE_DEG) / (f.TILT_FULL_DEG - f.TILT_DEAD_ZONE_DEG)
+    right, up, _forward = f.view_axes()
+    expected = right * (f.TILT_SPEED_M_S * share * n * 0.01) + up * (f.TILT_SPEED_M_S * n * 0.01)
+    moved = target.location - start
+    assert (moved - expected).length < 1e-6, (moved, expected)
+    # the follow re-solved toward the moved target, warm-started, and posed the rig
+    assert job.session.solves > 1 and job.session.matrix.translation == target.matrix_world.translation
+    # off again: the sink is gone from the source
+    assert commands.run_press(toggle) and not job.session.tilt.enabled
+    assert job.session.tilt.sink not in source._sinks
+    job.request_stop("Esc")
+    assert job.step(bpy.context)
+
+
 # ---------------------------------------------------------------------------------------
 # coverage (core)
 # ---------------------------------------------------------------------------------------

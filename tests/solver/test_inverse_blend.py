@@ -142,6 +142,9 @@ def test_warm_start_is_used_when_it_helps(cluster):
     # A tuple (indices, weights) works too, and warm starts never make a solve worse than RBF.
     bad = blender.solve(target, warm_start=(first.indices[:1], [1.0]))
     assert bad.error <= bad.rbf_errors[0] + 1e-12
+    # A tuple whose indices and weights do not pair up is refused, naming both counts.
+    with pytest.raises(solver.SolverError, match="3 example indices but 2 weights"):
+        blender.solve(target, warm_start=(first.indices[:3], [0.5, 0.5]))
 
 
 def test_a_warm_start_within_tolerance_returns_without_iterating(cluster):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import solver
-from solver.rbf import default_sigma, project_weights, rbf_weights
+from solver.rbf import RbfKernel, default_sigma, project_weights, rbf_weights
 
 
 def test_rbf_weights_of_two_examples_match_the_hand_solved_gaussian_system():
@@ -75,3 +75,22 @@ def test_projected_weights_are_a_valid_blend():
 def test_rbf_rejects_nan_queries():
     with pytest.raises(solver.SolverError, match="NaN"):
         rbf_weights(np.zeros((3, 2)) + np.arange(3)[:, None], np.array([np.nan, 0.0]))
+
+
+def test_a_factorised_kernel_gives_the_floats_of_rbf_weights():
+    # The per-tuple kernel factorisation + per-query solve is how a solve computes its RBF
+    # start; cold solves keep their floats only if it equals the one-call path exactly.
+    rng = np.random.default_rng(2)
+    for sigma in (None, 0.7):
+        features = rng.normal(size=(8, 3))
+        kernel = RbfKernel(features, sigma)
+        assert kernel.sigma == pytest.approx(default_sigma(features) if sigma is None else sigma)
+        for query in rng.normal(size=(20, 3)):
+            assert np.array_equal(kernel.weights(query), rbf_weights(features[None], query[None], sigma)[0])
+    # two coinciding examples: the ridge keeps the kernel solvable, as in rbf_weights
+    twins = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    assert np.allclose(RbfKernel(twins).weights(np.array([0.5, 0.0])), rbf_weights(twins, np.array([0.5, 0.0])))
+    with pytest.raises(solver.SolverError, match="NaN"):
+        kernel.weights(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(solver.SolverError, match="at least one example"):
+        RbfKernel(np.zeros((0, 3)))
