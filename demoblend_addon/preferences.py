@@ -4,7 +4,7 @@ Each WiiMote button has one field per phase holding the name of the command-tabl
 runs (`commands.COMMANDS`: `record_toggle`, `param_mark`, `example_step_next`, ...; the field
 offers them as you type). An empty field leaves the button to its every-phase binding:
 A records, B marks, Home calibrates, and while training the D-pad and 1 move the followed
-target (the training tools' rows). Editing a field rebinds at once
+target and + turns tilt steering on and off (the training tools' rows). Editing a field rebinds at once
 (`commands.PHASE_BINDINGS`); the defaults are `DEFAULT_MAPPING`. Saved with Blender's
 preferences.
 
