@@ -98,6 +98,14 @@ def relaxed_arms(skeleton, bone_map, forward, up=(0.0, 0.0, 1.0)):
     return out
 
 
+def tpose_check_messages(calibration):
+    """(level, text) for each T-pose check a tracker calibration failed (its structured
+    `tpose_checks`: field, measured, limit, unit, severity, message), to report; none for a
+    vest calibration or a T-pose that passed every check."""
+    return [("WARNING", f"T-pose check: {c['message']}") for c in getattr(calibration, "tpose_checks", ())
+            if not c.get("ok", True)]
+
+
 def calibration_kind(calibration):
     """'vest' for a VestCalibration, else 'trackers'."""
     return VEST if isinstance(calibration, VestCalibration) else TRACKERS

@@ -8,6 +8,7 @@ import bpy
 from ..demoblend_addon import bone_map, capture, commands, modal_runner
 from ..demoblend_addon.clusters import takes as cluster_takes
 from ..demoblend_addon.errors import report_exception
+from ..demoblend_addon.mapping_adapter import tpose_check_messages
 from ..demoblend_addon.modal_runner import report_messages
 from .poll import character, running_stream
 
@@ -235,6 +236,7 @@ class DEMOBLEND_OT_calibrate(modal_runner.ModalJobOperator, bpy.types.Operator):
                                                                 settings.performer)
                 self.report({"INFO"}, f"Calibrated '{obj.name}' from {os.path.basename(self.take)}"
                                       + (f"; performer file {path}" if path else ""))
+                report_messages(self, tpose_check_messages(calibration))
                 return {"FINISHED"}
             session = capture.active_session()
             if session is None:

@@ -29,7 +29,7 @@ from .rbf import default_sigma, project_weights, rbf_weights
 from .optimize import OPTIMIZERS
 from .inverse_blend import BatchResult, InverseBlender, SolveResult
 from .bvh import BvhMotion, parse_bvh, read_bvh
-from . import ik, calibration
+from . import ik, calibration, legs, shoulders, tpose_checks
 from .ik import ArmBatchSolution, ArmChain, ArmSolution, TorsoCapsule, solve_arm_batch
 from .ik_scalar import solve_arm
 from .calibration import Calibration, MappedFrame, calibrate, map_frame, mounting_offset, scale_factor
@@ -44,7 +44,7 @@ __all__ = [
     "default_sigma", "project_weights", "rbf_weights",
     "OPTIMIZERS", "BatchResult", "InverseBlender", "SolveResult",
     "BvhMotion", "parse_bvh", "read_bvh",
-    "ik", "calibration",
+    "ik", "calibration", "legs", "shoulders", "tpose_checks",
     "ArmBatchSolution", "ArmChain", "ArmSolution", "TorsoCapsule", "solve_arm", "solve_arm_batch",
     "Calibration", "MappedFrame", "SpineChain", "calibrate", "distribute_spine", "map_frame",
     "mounting_offset", "scale_factor",

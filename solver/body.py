@@ -10,7 +10,7 @@ Words used the same way everywhere:
 
 - a *side* is ``'L'`` or ``'R'``, the suffix of a sided role or part (``hand.L``);
 - a *role* is what a bone plays in DemoBlend's bone map (DESIGN.md §4): `CENTRE_ROLES`,
-  the sided `ARM_ROLES`, the sided finger roles ``{finger}_{phalanx:02d}.{side}``;
+  the sided `ARM_ROLES`, the optional sided `LEG_ROLES`, the sided finger roles ``{finger}_{phalanx:02d}.{side}``;
   ``spine`` is the one role holding an ordered list of bones (`CHAIN_ROLES`);
 - a *part* is what a device measures: a tracked part carries a tracker (`TRACKED_PARTS`),
   a vest part an IMU (`VEST_PARTS`). A part name is also the role of the bone it drives,
@@ -30,10 +30,15 @@ CENTRE_ROLES = ("root", "spine", "neck", "head")
 ARM_CHAIN = ("upper_arm", "forearm", "hand")
 ARM_ROLES = ("clavicle",) + ARM_CHAIN
 BODY_ROLES = CENTRE_ROLES + tuple(f"{role}.{side}" for side in SIDES for role in ARM_ROLES)
+# The legs, hip to ankle: optional (an upper-body rig has none); with them the tracker
+# mapper keeps the feet planted while the root moves (`legs`). Bones below the foot (toes)
+# keep their rest pose, so they need no role.
+LEG_CHAIN = ("thigh", "shin", "foot")
+LEG_ROLES = tuple(f"{role}.{side}" for side in SIDES for role in LEG_CHAIN)
 FINGER_ROLES = tuple(f"{finger}_{k:02d}.{side}" for side in SIDES for finger in FINGERS for k in PHALANGES)
 # Every role, in the order of the sample rig's bone map (`demoblend_addon.humanoid.BONE_MAP`)
 # and of the panel.
-ROLES = BODY_ROLES + FINGER_ROLES
+ROLES = BODY_ROLES + LEG_ROLES + FINGER_ROLES
 # Roles that hold an ordered list of bones instead of one bone.
 CHAIN_ROLES = frozenset({"spine"})
 

@@ -64,6 +64,14 @@ CALIBRATION_VERSION = 1
 
 SCALED_PARTS = ("hand.L", "hand.R", "head")
 
+# The shoulders are not tracked: each frame p is estimated twice, by the T-pose's p turned
+# with the trunk's lean about the body point (the pelvis -> head tracker line), and by the
+# T-pose's p carried rigidly by the head tracker; the first errs when the head nods, the
+# second when the neck bends, and their mean is taken (on the PN gestures it halves the
+# p99 of the centre's error against the recording's own shoulders).
+HEAD_CARRIED_SHARE = 0.5
+
+
 
 # ---------------------------------------------------------------------------------------
 # Small pieces
@@ -242,6 +250,16 @@ class Calibration:
     rig_point_offsets: {part: offset in the bone's frame} from the bone's head to the rig
         point matched to that body point; mapped positions are turned back into the
         bone's head (the wrist target for the arm IK).
+    trunk_axis: the unit direction from the body point to the head tracker at the T-pose
+        (aligned space). Each frame the turn from it (after the heading) to the current
+        direction is the trunk's lean, which carries p and p^v: a person leaning to reach
+        moves the shoulders the hands are scaled about. Empty: p stays upright above the
+        root (calibrations stored before it existed).
+    head_shoulder_offset: p at the T-pose, from the head tracker's body point, in the head
+        tracker's frame: p carried by the head (`HEAD_CARRIED_SHARE`); empty: not used.
+    tpose_checks: the checks of the T-pose it was measured on (`tpose_checks.TposeCheck`
+        dicts: field, measured, limit, unit, ok, severity, message), so whoever shows the
+        calibration can say what was wrong with it.
     """
 
     bones: dict
@@ -260,6 +278,9 @@ class Calibration:
     heading_only: bool = True
     tracker_point_offsets: dict = field(default_factory=dict)
     rig_point_offsets: dict = field(default_factory=dict)
+    trunk_axis: tuple = ()
+    head_shoulder_offset: tuple = ()
+    tpose_checks: tuple = ()
     version: int = CALIBRATION_VERSION
     _arrays: dict = field(init=False, repr=False, compare=False)
 
@@ -294,6 +315,18 @@ class Calibration:
         if not self.root_scale > 0.0:
             raise SolverError(f"root_scale must be positive, got {self.root_scale}")
         set_("heading_only", bool(self.heading_only))
+        if self.trunk_axis is None or len(tuple(self.trunk_axis)) == 0:
+            set_("trunk_axis", ())
+        else:
+            axis = np.array(_vec(self.trunk_axis, 3, "trunk_axis"))
+            if np.linalg.norm(axis) < 1e-6:
+                raise SolverError("calibration field trunk_axis is a zero vector")
+            set_("trunk_axis", tuple(float(c) for c in axis / np.linalg.norm(axis)))
+        offset = self.head_shoulder_offset
+        set_("head_shoulder_offset", () if offset is None or len(tuple(offset)) == 0
+             else _vec(offset, 3, "head_shoulder_offset"))
+        set_("tpose_checks", tuple(c.to_dict() if hasattr(c, "to_dict") else dict(c)
+                                   for c in (self.tpose_checks or ())))
         set_("version", int(self.version))
         if self.version > CALIBRATION_VERSION:
             raise SolverError(
@@ -306,6 +339,10 @@ class Calibration:
         arrays["tracker_point_offsets"] = {k: np.array(v) for k, v in self.tracker_point_offsets.items()}
         arrays["rig_point_offsets"] = {k: np.array(v) for k, v in self.rig_point_offsets.items()}
         arrays["rig_shoulder_offset"] = quat.rotate(arrays["rig_root_rotation"], arrays["rig_shoulder_point"])
+        if self.trunk_axis:
+            arrays["trunk_axis"] = np.array(self.trunk_axis)
+        if self.head_shoulder_offset:
+            arrays["head_shoulder_offset"] = np.array(self.head_shoulder_offset)
         # the same as float tuples, for the single-frame path
         tuples = {k: tuple(float(c) for c in v) for k, v in arrays.items() if not isinstance(v, dict)}
         tuples["offsets"] = dict(self.mounting_offsets)
@@ -334,6 +371,9 @@ class Calibration:
             "heading_only": self.heading_only,
             "tracker_point_offsets": {k: list(v) for k, v in self.tracker_point_offsets.items()},
             "rig_point_offsets": {k: list(v) for k, v in self.rig_point_offsets.items()},
+            "trunk_axis": list(self.trunk_axis),
+            "head_shoulder_offset": list(self.head_shoulder_offset),
+            "tpose_checks": [dict(c) for c in self.tpose_checks],
         }
 
     @classmethod
@@ -348,7 +388,8 @@ class Calibration:
         if missing:
             raise SolverError(f"calibration is missing {', '.join(missing)}")
         kwargs = {n: data[n] for n in names}
-        for optional in ("up", "heading_only", "tracker_point_offsets", "rig_point_offsets", "version"):
+        for optional in ("up", "heading_only", "tracker_point_offsets", "rig_point_offsets", "trunk_axis", "head_shoulder_offset", "tpose_checks",
+                         "version"):
             if optional in data:
                 kwargs[optional] = data[optional]
         return cls(**kwargs)
@@ -384,7 +425,7 @@ def _sample(tpose, part):
 
 def calibrate(skeleton, bones, tpose, rig_rotations=None, rig_translations=None,
               tracker_point_offsets=None, rig_point_offsets=None, up=(0.0, 0.0, 1.0),
-              heading_only=True):
+              heading_only=True, rig_shoulders=None):
     """Measure a Calibration from one T-pose.
 
     skeleton: the rig. bones: {part: bone}, at least the four TRACKED_PARTS ('spine' ->
@@ -398,6 +439,10 @@ def calibrate(skeleton, bones, tpose, rig_rotations=None, rig_translations=None,
         body point it stands for (e.g. the wrist for a glove's marker cluster).
     rig_point_offsets: {part: offset in the bone's frame} from a bone's head to the rig
         point matching the tracker (e.g. eye level for glasses on the head).
+    rig_shoulders: the rig's two shoulder joints (the upper arms' heads, names or indices):
+        p^v is then their midpoint, the rig's spine at shoulder height, wherever its T-pose
+        holds the hands (a rig whose arms rest a little forward or back); None = the
+        midpoint of the rig's hands, as for the performer.
     """
     if not isinstance(skeleton, Skeleton):
         raise SolverError("calibrate needs a solver Skeleton")
@@ -446,7 +491,10 @@ def calibrate(skeleton, bones, tpose, rig_rotations=None, rig_translations=None,
                           "is the performer standing in a T-pose?")
     align_rot = yaw_between(lateral_perf, lateral_rig, up)
     p_raw = shoulder_point(*perf_hands)
-    p_rig = shoulder_point(*rig_hands)
+    if rig_shoulders is not None:
+        p_rig = shoulder_point(*(rig_pos[skeleton.index(j)] for j in rig_shoulders))
+    else:
+        p_rig = shoulder_point(*rig_hands)
     floor = lambda x: x - up * np.dot(x, up)
     align_t = floor(p_rig) - floor(quat.rotate(align_rot, p_raw))
 
@@ -475,6 +523,11 @@ def calibrate(skeleton, bones, tpose, rig_rotations=None, rig_translations=None,
     rig_root_position = rig_pos[root]
     rig_root_rotation = rig_rot[root]
     rig_shoulder = quat.rotate(quat.conjugate(rig_root_rotation), p_rig - rig_root_position)
+    head_point = aligned(performer_point("head"))
+    trunk = head_point - body_point
+    trunk_axis = tuple(trunk / np.linalg.norm(trunk)) if np.linalg.norm(trunk) > 1e-3 else ()
+    head_rotation = quat.multiply(align_rot, samples["head"][1])
+    head_shoulder_offset = tuple(quat.rotate(quat.conjugate(head_rotation), p - head_point))
     perf_height = float(np.dot(p, up))
     rig_height = float(np.dot(p_rig, up))
     if perf_height < 0.1 or rig_height < 0.1:
@@ -489,7 +542,7 @@ def calibrate(skeleton, bones, tpose, rig_rotations=None, rig_translations=None,
         rig_shoulder_point=rig_shoulder, root_scale=rig_height / perf_height, up=up,
         heading_only=heading_only,
         tracker_point_offsets={k: v for k, v in tracker_point_offsets.items() if k != "spine"},
-        rig_point_offsets=rig_point_offsets)
+        rig_point_offsets=rig_point_offsets, trunk_axis=trunk_axis, head_shoulder_offset=head_shoulder_offset)
 
 
 # ---------------------------------------------------------------------------------------
@@ -560,10 +613,21 @@ def map_frame(calibration, samples):
     root_rotation = quat.multiply(turn, rest_root) if calibration.heading_only else spine_bone
     body_point = spine_pos + quat.rotate(spine_rot, a["spine_point_offset"])
     root_position = a["rig_root_position"] + calibration.root_scale * (body_point - a["performer_root_point"])
-    performer_p = body_point + up * calibration.performer_shoulder_height
-    # p and p^v ride upright above the root, turning with its heading only, in both modes:
-    # the pelvis tilt must not swing the shoulder point of one body and not the other.
-    rig_p = root_position + quat.rotate(turn, a["rig_shoulder_offset"])
+    # p and p^v ride above the root, turning with its heading and leaning with the trunk
+    # (the body point -> head tracker line), in both modes: the pelvis tilt alone must not
+    # swing the shoulder point of one body and not the other.
+    lean = _trunk_lean(a, aligned, body_point, turn)
+    upright = up * calibration.performer_shoulder_height
+    leaning = quat.rotate(lean, upright) - upright
+    if "head_shoulder_offset" in a and "head" in aligned:
+        carried = _head_point(a, aligned) + quat.rotate(aligned["head"][1], a["head_shoulder_offset"])
+        leaning = (1.0 - HEAD_CARRIED_SHARE) * leaning + HEAD_CARRIED_SHARE * (carried - body_point - upright)
+    performer_p = body_point + upright + leaning
+    # p^v: where it stood above the rig's root at the T-pose, moved by the performer's lean
+    # as the root is moved by the performer's travel (root_scale): both centres follow the
+    # one body's motion (p has no sideways offset from the body point to turn, so p^v
+    # does not turn its own either: it stays the image of p)
+    rig_p = root_position + a["rig_shoulder_offset"] + calibration.root_scale * leaning
     # Root-local scaling (paper §3): into the performer's root frame, times s_i, out of the
     # rig's. After the alignment both root frames turn together, so for a uniform s_i this
     # is s_i times the offset from p, added to p^v.
@@ -581,6 +645,39 @@ def map_frame(calibration, samples):
             positions[part] = point
     rotations["spine"] = root_rotation
     return MappedFrame(root_position, root_rotation, rotations, positions, rig_p)
+
+
+def _trunk_lean(a, aligned, body_point, turn):
+    """The trunk's lean this frame (..., 4): the shortest turn from the T-pose's body point ->
+    head direction (turned by the heading) to the current one; none without a head sample."""
+    if "trunk_axis" not in a or "head" not in aligned:
+        return np.broadcast_to(quat.IDENTITY, np.shape(turn)).copy()
+    head = _head_point(a, aligned)
+    reference = quat.rotate(turn, a["trunk_axis"])
+    now = head - body_point
+    now = np.where(np.linalg.norm(now, axis=-1, keepdims=True) > 1e-3, now, reference)
+    return quat.between_vectors(reference, now)
+
+
+def _head_point(a, aligned):
+    """The head tracker's body point this frame (its set-up sheet applied), aligned space."""
+    head = aligned["head"][0]
+    if "head" in a["tracker_point_offsets"]:
+        head = head + quat.rotate(aligned["head"][1], a["tracker_point_offsets"]["head"])
+    return head
+
+
+def _between_tuple(a, b):
+    """`quat.between_vectors` for two float 3-tuples (neither opposite nor zero)."""
+    la = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    lb = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    a = (a[0] / la, a[1] / la, a[2] / la)
+    b = (b[0] / lb, b[1] / lb, b[2] / lb)
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if d < -1.0 + 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)   # a trunk upside down: no lean is the safe reading
+    q = (1.0 + d, a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return quat.normalize_tuple(q)
 
 
 def _map_frame_single(calibration, samples):
@@ -606,9 +703,26 @@ def _map_frame_single(calibration, samples):
     rr, pr = t["rig_root_position"], t["performer_root_point"]
     root_position = tuple(rr[i] + k * (body[i] - pr[i]) for i in range(3))
     h = calibration.performer_shoulder_height
-    performer_p = tuple(body[i] + up[i] * h for i in range(3))
-    o = rot(turn, t["rig_shoulder_offset"])
-    rig_p = tuple(root_position[i] + o[i] for i in range(3))
+    lean = (1.0, 0.0, 0.0, 0.0)
+    head_pos = None
+    if "head" in aligned:
+        head_pos, head_rot = aligned["head"]
+        if "head" in t["tracker_point_offsets"]:
+            o = rot(head_rot, t["tracker_point_offsets"]["head"])
+            head_pos = (head_pos[0] + o[0], head_pos[1] + o[1], head_pos[2] + o[2])
+    if "trunk_axis" in t and head_pos is not None:
+        now = (head_pos[0] - body[0], head_pos[1] - body[1], head_pos[2] - body[2])
+        if now[0] * now[0] + now[1] * now[1] + now[2] * now[2] > 1e-6:
+            lean = _between_tuple(rot(turn, t["trunk_axis"]), now)
+    o = rot(lean, (up[0] * h, up[1] * h, up[2] * h))
+    leaning = tuple(o[i] - up[i] * h for i in range(3))
+    if "head_shoulder_offset" in t and head_pos is not None:
+        o = rot(head_rot, t["head_shoulder_offset"])
+        w = HEAD_CARRIED_SHARE
+        leaning = tuple((1.0 - w) * leaning[i] + w * (head_pos[i] + o[i] - body[i] - up[i] * h) for i in range(3))
+    performer_p = tuple(body[i] + up[i] * h + leaning[i] for i in range(3))
+    o = t["rig_shoulder_offset"]
+    rig_p = tuple(root_position[i] + o[i] + k * leaning[i] for i in range(3))
     positions = {}
     rotations = {}
     tracker_offsets, rig_offsets = t["tracker_point_offsets"], t["rig_point_offsets"]

@@ -62,6 +62,16 @@ same hinge and then takes ``forearm_twist`` (default all) of the hand's twist ab
 forearm axis (pronation lives in the forearm, not in the wrist); the hand takes the target
 orientation exactly. The forearm's and hand's own `location` channels are taken as zero.
 
+Swivel from the evidence (issue 14): with ``swivel_distance_gain`` the default swings out
+by ``gain (1 - d / (a + b))`` as the hand comes in toward the shoulder (d the shoulder–
+wrist distance). With ``hand_swivel_weight`` > 0 and a hand target rotation, the
+starting φ then moves from that default toward ``φ_hand = atan2(-h·v, -h·u)``,
+the elbow on the circle farthest back along ``h``, the direction the forearm would point
+for a straight wrist given the hand's orientation (the least wrist deviation). The step
+is ``w |h⊥n| (1 + cos Δ)/2 · Δ`` with Δ = φ_hand - φ_default wrapped to (-π, π]: it fades
+out when the hand says nothing (its axis along the shoulder–wrist line) and when the
+evidence points opposite to the default, so φ stays a continuous function of the target.
+
 Continuity: φ is a continuous function of the target (the torso search refines the first
 clear angle by a bracketing root search, not a grid), and so are the rotations, except
 near the swivel reference's one singular direction (see `VERTICAL_REFERENCE_BLEND`) and
@@ -242,6 +252,8 @@ class ArmChain:
     swivel_search_range: float
     forearm_twist: float
     reach_tolerance: float
+    hand_swivel_weight: float = 0.0
+    swivel_distance_gain: float = 0.0
     _batch: dict = field(init=False, repr=False)    # arrays for solve_arm_batch
     _single: dict = field(init=False, repr=False)   # float tuples for ik_scalar.solve_arm
 
@@ -269,7 +281,7 @@ class ArmChain:
                       elbow_axis=None, body_forward=(0.0, -1.0, 0.0), body_up=(0.0, 0.0, 1.0),
                       world_down=(0.0, 0.0, -1.0), default_swivel=math.radians(15.0),
                       swivel_search_range=math.radians(150.0), forearm_twist=1.0,
-                      reach_tolerance=1e-6):
+                      reach_tolerance=1e-6, hand_swivel_weight=0.0, swivel_distance_gain=0.0):
         """Precompute one arm.
 
         upper_arm, forearm, hand: bone names (or indices); each must be the parent of the
@@ -282,6 +294,12 @@ class ArmChain:
             swivel_search_range: how far (rad) the elbow may swing outward to clear the
             torso. forearm_twist: share (0..1) of the hand's twist taken by the forearm.
             reach_tolerance: a wrist closer than this (m) to its target counts as reached.
+            hand_swivel_weight: how far (0..1) the starting swivel moves from
+            `default_swivel` toward the swivel the hand target's orientation implies (the
+            elbow for which the wrist is straight, `hand_swivel`); 0 = the low default only.
+            swivel_distance_gain: how much (rad) the starting swivel swings outward as the
+            hand comes in from full reach to the shoulder (``gain (1 - d / (a + b))``): a
+            person's elbow lifts out as the arm folds; 0 = the default at every distance.
         """
         if not isinstance(skeleton, Skeleton):
             raise SolverError("ArmChain needs a solver Skeleton")
@@ -307,11 +325,15 @@ class ArmChain:
         if abs(float(np.dot(fwd, up))) > 0.5:
             raise SolverError("body_forward and body_up must be roughly perpendicular")
         for value, label in ((default_swivel, "default_swivel"), (swivel_search_range, "swivel_search_range"),
-                             (forearm_twist, "forearm_twist"), (reach_tolerance, "reach_tolerance")):
+                             (forearm_twist, "forearm_twist"), (reach_tolerance, "reach_tolerance"),
+                             (hand_swivel_weight, "hand_swivel_weight"),
+                             (swivel_distance_gain, "swivel_distance_gain")):
             if not math.isfinite(value):
                 raise SolverError(f"{label} must be a finite number, got {value}")
         if not 0.0 <= forearm_twist <= 1.0:
             raise SolverError(f"forearm_twist is a share between 0 and 1, got {forearm_twist}")
+        if not 0.0 <= hand_swivel_weight <= 1.0:
+            raise SolverError(f"hand_swivel_weight is a share between 0 and 1, got {hand_swivel_weight}")
 
         rest = skeleton.rest_matrices
         if torso is None:
@@ -369,7 +391,9 @@ class ArmChain:
                    body_forward=forward_chest, world_down=down,
                    default_swivel=float(default_swivel),
                    swivel_search_range=float(swivel_search_range),
-                   forearm_twist=float(forearm_twist), reach_tolerance=float(reach_tolerance))
+                   forearm_twist=float(forearm_twist), reach_tolerance=float(reach_tolerance),
+                   hand_swivel_weight=float(hand_swivel_weight),
+                   swivel_distance_gain=float(swivel_distance_gain))
 
     def __post_init__(self):
         sk = self.skeleton
@@ -393,6 +417,8 @@ class ArmChain:
             "rest_r_f": sk.rest_rotations[f].copy(), "rest_r_h": sk.rest_rotations[h].copy(),
             "upper_frame_T": upper_frame.T.copy(), "fore_frame_T": fore_frame.T.copy(),
             "twist_axis": th.copy(),
+            # the forearm's axis in the hand's frame with the wrist straight (hand_swivel)
+            "hand_axis": quat.rotate(quat.conjugate(sk.rest_rotations[h]), th),
             "lo": abs(a - b) + eps, "hi": a + b - eps,
         }
         object.__setattr__(self, "_batch", npd)
@@ -409,7 +435,7 @@ class ArmChain:
             "rest_r_f": tup(npd["rest_r_f"]), "rest_r_h": tup(npd["rest_r_h"]),
             "upper_frame_T": tuple(tup(row) for row in npd["upper_frame_T"]),
             "fore_frame_T": tuple(tup(row) for row in npd["fore_frame_T"]),
-            "twist_axis": tup(th), "lo": npd["lo"], "hi": npd["hi"],
+            "twist_axis": tup(th), "hand_axis": tup(npd["hand_axis"]), "lo": npd["lo"], "hi": npd["hi"],
             "cap_bottom_joint": self.torso.bottom_joint, "cap_top_joint": self.torso.top_joint,
             "cap_bottom_offset": self.torso.bottom_offset, "cap_top_offset": self.torso.top_offset,
             "chest": self.chest, "body_forward": tup(self.body_forward),
@@ -715,6 +741,14 @@ def solve_arm_batch(chain, rotations, target_positions, target_rotations=None, t
         u = np.where(ok[:, None], u, np.where(ok_front[:, None], u_front, u_last))
     side_sign = 1.0 if chain.side == "L" else -1.0
     v = side_sign * np.cross(nvec, u)
+    if swivel is None and chain.swivel_distance_gain != 0.0:
+        phi0 = phi0 + chain.swivel_distance_gain * (1.0 - d / (a + b))
+    if swivel is None and target_rotations is not None and chain.hand_swivel_weight > 0.0:
+        h = quat.rotate(target_rotations, nd["hand_axis"])
+        hu, hv = _dot(h, u), _dot(h, v)
+        delta = np.arctan2(-hv, -hu) - phi0
+        delta = np.arctan2(np.sin(delta), np.cos(delta))
+        phi0 = phi0 + chain.hand_swivel_weight * np.hypot(hu, hv) * 0.5 * (1.0 + np.cos(delta)) * delta
     phi = phi0
     clearance = _clearance_np(S, C, r, u, v, phi, W, cap0, cap1, cap.radius)
     blocked = np.flatnonzero(clearance < 0.0) if avoid_torso else ()
@@ -760,3 +794,4 @@ def solve_arm_batch(chain, rotations, target_positions, target_rotations=None, t
     err = np.linalg.norm(W - targets, axis=-1)
     reached = err <= chain.reach_tolerance
     return ArmBatchSolution(out, chain.bones, phi, reached, E, W, err, clearance)
+

@@ -128,6 +128,14 @@ def solve_arm(chain, rotations, target_position, target_rotation=None, translati
     v = _cross(n, u)
     if chain.side != "L":
         v = (-v[0], -v[1], -v[2])
+    if swivel is None and chain.swivel_distance_gain != 0.0:
+        phi0 = phi0 + chain.swivel_distance_gain * (1.0 - d / (a + b))
+    if swivel is None and target_rotation is not None and chain.hand_swivel_weight > 0.0:
+        h = _qrot(qh, fast["hand_axis"])
+        hu, hv = _dotv(h, u), _dotv(h, v)
+        delta = math.atan2(-hv, -hu) - phi0
+        delta = math.atan2(math.sin(delta), math.cos(delta))
+        phi0 = phi0 + chain.hand_swivel_weight * math.hypot(hu, hv) * 0.5 * (1.0 + math.cos(delta)) * delta
 
     phi = phi0
     radius = chain.torso.radius

@@ -8,13 +8,18 @@ This module holds the tracker mapper; the vest's is `vest.VestMapper`, the glove
 `fingers`, what both share `mapped_pose`; the API of all of them is documented here.
 
 `TrackerMapper` drives a rig from the paper's four trackers (spine, head, both hands) and
-an optional data glove: the root follows the spine tracker, the spine bends toward the
-head tracker (Monheit & Badler), each arm is solved by the analytic IK with swivel angle
-and torso avoidance, the hands take their trackers' orientations, the fingers curl from
-the glove. `VestMapper` does the same from the IMU vest's orientations (devices.md §3):
+an optional data glove: the root (pelvis) takes the spine tracker's position and full
+orientation, the spine bends by the rotation between the tracked spine and the tracked
+head, spread over the spine joints (Monheit & Badler), the clavicles elevate, protract
+and lend reach with the hands (`shoulders`, after Parger et al. 2018), each arm is solved
+by the analytic IK with its swivel started from the low default blended with what the
+tracked hand's orientation implies, and torso avoidance, the hands take their trackers'
+orientations, the fingers curl from the glove, and both legs are solved onto planted
+feet (`legs`) so the root can squat and lean without a foot leaving or entering the floor. `VestMapper` does the same from the IMU vest's orientations (devices.md §3):
 each segment takes its sensor's orientation through a mounting offset and a heading found
 at the T-pose, forward kinematics on the rig's own segment lengths places the hands, and an
-optional head or spine position tracker places the root. Legs stay in their rest pose.
+optional head or spine position tracker places the root, and the legs are solved onto
+planted feet as for the trackers.
 
 Everything is in armature space: metres, Z up, quaternions (w, x, y, z), poses as LOCAL
 Blender channels (`rotation_quaternion` (J, 4), `location` (J, 3)) in the skeleton's joint
@@ -23,9 +28,10 @@ order, ready for a bulk `foreach_set`. Pure numpy; never bpy.
 Public API
 ----------
 ``TrackerMapper(skeleton, bone_map, calibration=None, *, torso=None, include_neck=True,
-spine_share=1.0, heading_only=True, up=(0, 0, 1), rig_tpose=None,
+spine_share=1.0, heading_only=False, up=(0, 0, 1), rig_tpose=None,
 tracker_point_offsets=None, rig_point_offsets=None, avoid_torso=True, arm_options=None,
-finger_flexion=None)``
+finger_flexion=None, plant_feet=True, follow_shoulders=True, check_tpose=True,
+body_forward=(0, -1, 0))``
     Builds the arm chains, spine chain and finger chains once. ``bone_map`` is a DemoBlend
     bone map (role -> bone name; ``spine`` an ordered list); missing `REQUIRED_ROLES`
     raise a SolverError naming them all (`check_bone_map`). ``torso``: a `TorsoCapsule`
@@ -33,12 +39,25 @@ finger_flexion=None)``
     the rig's T-pose as local rotations (J, 4) when its rest pose is not one (an A-pose
     rig). ``tracker_point_offsets``: {part: offset from the tracker to the wrist, in the
     tracker's frame} (a marker set-up sheet; the shipped takes carry theirs in the header's
-    ``metadata['tracker_point_offsets']``). ``arm_options``: extra `ArmChain` arguments.
+    ``metadata['tracker_point_offsets']``). ``arm_options``: extra `ArmChain` arguments
+    (``hand_swivel_weight`` defaults to `HAND_SWIVEL_WEIGHT`, ``swivel_distance_gain`` to
+    `SWIVEL_DISTANCE_GAIN`). ``heading_only``: the root
+    takes only the spine tracker's turn about up (for a tracker worn loosely), else its full
+    orientation. ``plant_feet``: solve the legs (roles ``thigh``/``shin``/``foot``) onto
+    planted feet. ``follow_shoulders``: move the clavicles with the hands.
+    ``check_tpose``: check the calibration T-pose (`tpose_checks`). ``body_forward``: the
+    rig's front at rest, armature space (for the elbows, knees and clavicles).
 
     ``.calibrate(tpose) -> Calibration``: ``tpose = {part: (position, rotation)}`` for
     'spine', 'head', 'hand.L', 'hand.R' in capture space (Blender axes), each one sample
     ((3,), (4,)) or a burst ((N, 3), (N, 4)) that is averaged. Stored on the mapper as
-    ``.calibration`` (settable with a `Calibration` or its ``to_dict()``).
+    ``.calibration`` (settable with a `Calibration` or its ``to_dict()``). The T-pose is
+    checked first: ``.tpose_checks`` holds the `tpose_checks.TposeCheck` list (also in
+    the calibration's ``tpose_checks``, as dicts); a failed check of severity 'error'
+    (hand trackers swapped, an arm more than 25 degrees off level) raises `TposeRefused`
+    (its ``checks`` the list) and nothing is calibrated; a 'warning' ("left arm 10° low")
+    calibrates and is kept there for the caller to show; an arm found off level is first
+    swung back to level about its estimated shoulder (`tpose_checks.straighten_tpose`).
 
     ``.map(trackers, fingers=None) -> MappedPose``: one frame. ``trackers = {part:
     (position (3,), rotation (4,))}`` or ``{part: sample.data}`` (a POSE sample's 7
@@ -46,7 +65,9 @@ finger_flexion=None)``
     limb at rest; the spine must have been seen once. Leave out samples flagged untracked:
     a non-finite sample raises a SolverError and is not held. ``fingers = {'glove.R': 5
     curls 0..1 thumb..pinky, 'glove.L': ...}``, held likewise. About 0.2 ms per frame on
-    the sample rig with four trackers and a glove (`tests/benchmarks/bench_mapping.py`).
+    the sample rig with four trackers and a glove for the upper body, and about three
+    quarters of that again for the planted legs and the clavicles
+    (`tests/benchmarks/bench_mapping.py` measures both).
 
     ``.map_batch(trackers_arrays, fingers_arrays=None) -> MappedPose`` with a leading
     frame axis: ``{part: ((F, 3), (F, 4)) or (F, 7) rows}``, ``{'glove.R': (F, 5)}``; a
@@ -57,7 +78,8 @@ finger_flexion=None)``
 
 ``vest.VestMapper(skeleton, bone_map, calibration=None, *, position_part=None, include_neck=True,
 spine_share=1.0, heading_only=True, up=(0, 0, 1), body_forward=(0, -1, 0),
-spine_sensor_forward=(1, 0, 0), position_offset=None, rig_tpose=None, finger_flexion=None)``
+spine_sensor_forward=(1, 0, 0), position_offset=None, rig_tpose=None, finger_flexion=None,
+plant_feet=True)``
     Sensors give orientations in an IMU world that is Z up (MDV1 firmware sends Blender's
     frame) but turned about up by an unknown heading. ``position_part``: 'head', 'spine'
     or None, the optional position tracker placing the root. ``position_offset``: the rig
@@ -88,11 +110,14 @@ and ``fingers.finger_curl_rotations(chains, curls)``, `mapped_pose.check_bone_ma
 `REQUIRED_ROLES`; the vocabulary (`VEST_PARTS`, `FINGERS`, `GLOVE_CHANNELS`) is `body`'s.
 
 The tracker path's order per frame is `calibration.map_frame` -> `local_channels` (root) ->
-`spine.distribute_spine` -> `ik_scalar.solve_arm` per hand -> glove curls; each bone's
-quaternion is then kept on the hemisphere of the previous frame's, so a recorded Action
-has no sign flips.
+`spine.distribute_spine` -> `shoulders.place_clavicles_single` -> `shoulders.lean_trunk_single`
+-> `ik_scalar.solve_arm`
+per hand -> glove curls -> `legs.plant_feet_single` + `legs.solve_legs_single`; each
+bone's quaternion is then kept on the hemisphere of the previous frame's, so a recorded
+Action has no sign flips. `map_batch` runs the vectorised twins of the same steps.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -104,8 +129,28 @@ from .errors import SolverError
 from .fingers import curl_fingers, curl_fingers_batch, hand_finger_chains
 from .ik import ArmChain, TorsoCapsule, solve_arm_batch
 from .ik_scalar import solve_arm
+from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, solve_legs, solve_legs_single
+from .shoulders import (
+    TrunkLean, clavicles_from_bone_map, lean_trunk, lean_trunk_single, place_clavicles, place_clavicles_single,
+)
 from .mapped_pose import MappedPose, NAN3, align_to_previous, check_bone_map, continuous, forward_fill
 from .spine import SpineChain, distribute_spine
+from .tpose_checks import check_tpose, refused, straighten_tpose
+
+
+class TposeRefused(SolverError):
+    """A T-pose the calibration refuses; `checks` holds every `tpose_checks.TposeCheck`."""
+
+    def __init__(self, message, checks):
+        super().__init__(message)
+        self.checks = list(checks)
+
+# How far the elbow's starting swivel follows what the tracked hand's orientation implies
+# (`ik.ArmChain.hand_swivel_weight`); the rest stays with the low default (paper §3).
+HAND_SWIVEL_WEIGHT = 1.0
+# ... and how far (rad) it swings outward as the hand comes in from full reach to the
+# shoulder (`ik.ArmChain.swivel_distance_gain`): the elbow lifts out as the arm folds.
+SWIVEL_DISTANCE_GAIN = 1.0
 
 REQUIRED_ROLES = ("root", "spine", "head") + tuple(f"{r}.{s}" for s in SIDES for r in ARM_CHAIN)
 
@@ -167,9 +212,10 @@ class TrackerMapper:
     """The four-tracker (+ glove) live mapping of one rig; see the module docstring."""
 
     def __init__(self, skeleton, bone_map, calibration=None, *, torso=None, include_neck=True,
-                 spine_share=1.0, heading_only=True, up=(0.0, 0.0, 1.0), rig_tpose=None,
+                 spine_share=1.0, heading_only=False, up=(0.0, 0.0, 1.0), rig_tpose=None,
                  tracker_point_offsets=None, rig_point_offsets=None, avoid_torso=True,
-                 arm_options=None, finger_flexion=None):
+                 arm_options=None, finger_flexion=None, plant_feet=True, follow_shoulders=True,
+                 check_tpose=True, body_forward=(0.0, -1.0, 0.0)):
         self.skeleton = skeleton
         self.bone_map = check_bone_map(skeleton, bone_map, REQUIRED_ROLES)
         self.root = skeleton.index(self.bone_map["root"])
@@ -178,6 +224,13 @@ class TrackerMapper:
                 f"the root role's bone '{self.bone_map['root']}' has a parent; the mapping needs the "
                 f"armature's top bone (the hips) as root")
         options = dict(arm_options or {})
+        options.setdefault("hand_swivel_weight", HAND_SWIVEL_WEIGHT)
+        options.setdefault("swivel_distance_gain", SWIVEL_DISTANCE_GAIN)
+        # the rig's front at rest (Blender's -Y unless the rig faces elsewhere), for the elbows'
+        # swivel reference, the knees and the clavicles alike
+        body_forward = tuple(float(c) for c in body_forward)
+        options.setdefault("body_forward", body_forward)
+        options.setdefault("body_up", tuple(float(c) for c in up))
         self.arms = {}
         for side in SIDES:
             capsule = torso.get(side) if isinstance(torso, dict) else torso
@@ -187,6 +240,13 @@ class TrackerMapper:
         self.spine = SpineChain.from_bone_map(skeleton, self.bone_map, include_neck=include_neck,
                                               share=spine_share)
         self.fingers = hand_finger_chains(skeleton, self.bone_map, finger_flexion)
+        # both legs planted while the root moves, when the rig has them (`legs`)
+        self.legs = legs_from_bone_map(skeleton, self.bone_map, body_forward=body_forward, up=up) if plant_feet else {}
+        # clavicles that elevate, protract and lend reach with the hand (`shoulders`)
+        self.clavicles = (clavicles_from_bone_map(skeleton, self.bone_map, body_forward=body_forward, body_up=up)
+                          if follow_shoulders else {})
+        # ... and a trunk that leans further when a clavicle alone cannot bring a hand in reach
+        self.trunk_lean = TrunkLean.from_spine(self.spine, self.clavicles) if self.clavicles else None
         self.bones = {"spine": self.bone_map["root"], "head": self.bone_map["head"],
                       "hand.L": self.bone_map["hand.L"], "hand.R": self.bone_map["hand.R"]}
         self.heading_only = bool(heading_only)
@@ -197,6 +257,8 @@ class TrackerMapper:
         self.tracker_point_offsets = dict(tracker_point_offsets or {})
         self.rig_point_offsets = dict(rig_point_offsets or {})
         self.avoid_torso = bool(avoid_torso)
+        self._check_tpose = bool(check_tpose)
+        self.tpose_checks = []
         self._base = skeleton.rest_pose()
         self._calibration = None
         if calibration is not None:
@@ -227,6 +289,8 @@ class TrackerMapper:
         self._held = {}
         self._held_curls = {}
         self._previous = None
+        self._feet = FootState()
+
 
     # -- calibration ------------------------------------------------------------------
 
@@ -245,10 +309,28 @@ class TrackerMapper:
             if position.ndim == 2 or rotation.ndim == 2:
                 position, rotation = average_pose(position, rotation)
             averaged[part] = (position, rotation)
-        self._calibration = calibrate(
+        checks = []
+        if self._check_tpose:
+            # the body points the trackers stand for (the wrists, after the set-up sheet)
+            points = {part: (p + quat.rotate(quat.normalize(q), np.asarray(self.tracker_point_offsets[part], float))
+                             if part in self.tracker_point_offsets and part != "spine" else p, q)
+                      for part, (p, q) in averaged.items()}
+            checks = check_tpose(points, self.up)
+            refusals = refused(checks)
+            if refusals:
+                self.tpose_checks = checks
+                raise TposeRefused("the T-pose is refused: " + "; ".join(c.message for c in refusals), checks)
+            # an arm held off level is swung back to level before eq. 1 is measured on it
+            averaged, turned = straighten_tpose(averaged, checks, self.up, points=points)
+            checks = [dataclasses.replace(c, message=f"{c.message} (straightened for the calibration)")
+                      if c.field in {f"arm.{side}" for side in turned} else c for c in checks]
+            self.tpose_checks = checks
+        calibration = calibrate(
             self.skeleton, self.bones, averaged, rig_rotations=self.rig_tpose,
             tracker_point_offsets=self.tracker_point_offsets, rig_point_offsets=self.rig_point_offsets,
-            up=self.up, heading_only=self.heading_only)
+            up=self.up, heading_only=self.heading_only,
+            rig_shoulders=(self.bone_map["upper_arm.L"], self.bone_map["upper_arm.R"]))
+        self._calibration = dataclasses.replace(calibration, tpose_checks=tuple(c.to_dict() for c in checks))
         self.reset()
         return self._calibration
 
@@ -276,6 +358,11 @@ class TrackerMapper:
         translations[self.root], pose[self.root] = local_channels(sk, self.root, m.root_position, m.root_rotation)
         if "head" in m.rotations:
             pose = distribute_spine(self.spine, pose, m.rotations["head"])
+        if self.clavicles:
+            hands = {side: m.positions[f"hand.{side}"] for side in self.clavicles if f"hand.{side}" in m.positions}
+            placed = place_clavicles_single(self.clavicles, pose, translations, hands)
+            if any(short for _angle, _recruited, short in placed.values()):
+                lean_trunk_single(self.trunk_lean, self.clavicles, pose, translations, hands)
         reached, clearance, swivel, targets, wrists, elbows = {}, {}, {}, {}, {}, {}
         for side, chain in self.arms.items():
             part = f"hand.{side}"
@@ -293,9 +380,20 @@ class TrackerMapper:
                 reached[side], clearance[side], swivel[side] = False, math.nan, math.nan
                 targets[side] = wrists[side] = elbows[side] = NAN3
         curl_fingers(pose, self.fingers, self._held_curls, fingers)
+        if self.legs:
+            ankles, feet = plant_feet_single(self.legs, self._feet, m.root_position, m.root_rotation,
+                                             cal.rig_root_rotation)
+            solve_legs_single(self.legs, pose, translations, ankles, feet)
         self._previous = align_to_previous(pose, self._previous)
         return MappedPose(pose, translations, reached, clearance, swivel, targets, wrists, elbows,
                           m.root_position, m.root_rotation)
+
+    def _solve_legs(self, poses, translations, root_positions, root_rotations):
+        """Both legs of poses (F, J, 4) onto the planted feet (in place); the feet's state
+        walks along the F frames, so one batch equals F single frames."""
+        ankles, feet = plant_feet(self.legs, self._feet, root_positions, root_rotations,
+                                  self._calibration.rig_root_rotation)
+        solve_legs(self.legs, poses, translations, ankles, feet)
 
     # -- a whole take -----------------------------------------------------------------
 
@@ -337,6 +435,12 @@ class TrackerMapper:
         if "head" in samples:
             bent = distribute_spine(self.spine, pose, m.rotations["head"])
             pose = np.where(seen["head"][:, None, None], bent, pose)
+        if self.clavicles:
+            # a hand not seen yet (NaN) moves neither its clavicle nor the trunk, as in map()
+            hands = {side: np.where(seen[f"hand.{side}"][:, None], m.positions[f"hand.{side}"], np.nan)
+                     for side in self.clavicles if f"hand.{side}" in samples}
+            place_clavicles(self.clavicles, pose, translations, hands)
+            lean_trunk(self.trunk_lean, self.clavicles, pose, translations, hands)
         reached, clearance, swivel, targets, wrists, elbows = {}, {}, {}, {}, {}, {}
         for side, chain in self.arms.items():
             part = f"hand.{side}"
@@ -345,18 +449,24 @@ class TrackerMapper:
                 clearance[side], swivel[side] = np.full(n, np.nan), np.full(n, np.nan)
                 targets[side] = wrists[side] = elbows[side] = np.full((n, 3), np.nan)
                 continue
-            solution = solve_arm_batch(chain, pose, m.positions[part], m.rotations[part], translations,
-                                       avoid_torso=self.avoid_torso, sequence=False)
             ok = seen[part]
+            # a part is seen from its first sample on: solve from there, as map() would
+            first = int(np.argmax(ok))
+            solution = solve_arm_batch(chain, pose[first:], m.positions[part][first:], m.rotations[part][first:],
+                                       translations[first:], avoid_torso=self.avoid_torso, sequence=False)
             bones = list(chain.bones)
-            pose[:, bones] = np.where(ok[:, None, None], solution.rotations, pose[:, bones])
-            reached[side] = solution.reached & ok
-            clearance[side] = np.where(ok, solution.clearance, np.nan)
-            swivel[side] = np.where(ok, solution.swivel_angle, np.nan)
-            targets[side] = np.where(ok[:, None], m.positions[part], np.nan)
-            wrists[side] = np.where(ok[:, None], solution.wrist_position, np.nan)
-            elbows[side] = np.where(ok[:, None], solution.elbow_position, np.nan)
+            pose[first:, bones] = solution.rotations
+            reached[side] = np.zeros(n, dtype=bool)
+            reached[side][first:] = solution.reached
+            clearance[side], swivel[side] = np.full(n, np.nan), np.full(n, np.nan)
+            clearance[side][first:], swivel[side][first:] = solution.clearance, solution.swivel_angle
+            targets[side], wrists[side], elbows[side] = (np.full((n, 3), np.nan) for _ in range(3))
+            targets[side][first:] = m.positions[part][first:]
+            wrists[side][first:] = solution.wrist_position
+            elbows[side][first:] = solution.elbow_position
         curls_held = curl_fingers_batch(pose, self.fingers, self._held_curls, fingers_arrays, n)
+        if self.legs:
+            self._solve_legs(pose, translations, m.root_position, m.root_rotation)
         pose = continuous(pose, self._previous)
         # continue from here, as F calls of map() would
         for part, (positions, rotations) in samples.items():

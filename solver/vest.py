@@ -22,6 +22,7 @@ from .calibration import heading as heading_of
 from .calibration import yaw_between
 from .errors import SolverError
 from .fingers import curl_fingers, curl_fingers_batch, hand_finger_chains
+from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, solve_legs, solve_legs_single
 from .mapped_pose import MappedPose, NAN3, align_to_previous, check_bone_map, continuous, forward_fill
 from .spine import SpineChain, distribute_spine
 
@@ -140,7 +141,7 @@ class VestMapper:
     def __init__(self, skeleton, bone_map, calibration=None, *, position_part=None, include_neck=True,
                  spine_share=1.0, heading_only=True, up=(0.0, 0.0, 1.0), body_forward=(0.0, -1.0, 0.0),
                  spine_sensor_forward=(1.0, 0.0, 0.0), position_offset=None, rig_tpose=None,
-                 finger_flexion=None):
+                 finger_flexion=None, plant_feet=True):
         required = ("root", "spine", "head") + tuple(f"{r}.{s}" for s in SIDES for r in ARM_CHAIN[:2])
         self.skeleton = skeleton
         self.bone_map = check_bone_map(skeleton, bone_map, required)
@@ -164,6 +165,8 @@ class VestMapper:
                                       f"'{self.bones[parent_part]}' ({parent_part})")
         self.spine = SpineChain.from_bone_map(skeleton, self.bone_map, include_neck=include_neck, share=spine_share)
         self.fingers = hand_finger_chains(skeleton, self.bone_map, finger_flexion)
+        # both legs planted while the position tracker moves the root (`legs`)
+        self.legs = legs_from_bone_map(skeleton, self.bone_map, body_forward=body_forward, up=up) if plant_feet else {}
         self.heading_only = bool(heading_only)
         up = np.asarray(_vec3(up, "up"))
         self.up = up / np.linalg.norm(up)
@@ -232,6 +235,7 @@ class VestMapper:
         self._held = {}
         self._held_position = None
         self._held_curls = {}
+        self._feet = FootState()
         self._previous = None
 
     def calibrate(self, orientations, position=None):
@@ -417,6 +421,10 @@ class VestMapper:
         translations = np.zeros((sk.n_joints, 3))
         translations[self.root] = rot(conj(root_rest_r), shift)
         curl_fingers(pose, self.fingers, self._held_curls, fingers)
+        if self.legs:
+            root_now = tuple(rest_t[self.root][i] + shift[i] for i in range(3))
+            ankles, feet = plant_feet_single(self.legs, self._feet, root_now, root_rot, root_rest_r)
+            solve_legs_single(self.legs, pose, translations, ankles, feet)
         self._previous = align_to_previous(pose, self._previous)
         at = lambda j: np.array([positions[j][i] + shift[i] for i in range(3)])
         wrists = {s: (at(self._wrist_joint[s]) if s in self._wrist_joint else NAN3) for s in SIDES}
@@ -472,6 +480,10 @@ class VestMapper:
         segments = self._segments(filled)
         pose, translations, root_position, root_rotation = self._pose(segments, pos, n)
         curls_held = curl_fingers_batch(pose, self.fingers, self._held_curls, fingers_arrays, n)
+        if self.legs:
+            ankles, feet = plant_feet(self.legs, self._feet, root_position, root_rotation,
+                                      self.skeleton.rest_rotations[self.root])
+            solve_legs(self.legs, pose, translations, ankles, feet)
         pose = continuous(pose, self._previous)
         for part, q in filled.items():
             self._held[part] = q[-1].copy()

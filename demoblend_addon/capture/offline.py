@@ -25,7 +25,7 @@ from ..devices.checks import sample_problem
 from ..devices.glove import FingerCalibration
 from ..devices.replay import ReplaySource
 from ..devices.sample import FLAG_UNCALIBRATED, Kind
-from ..mapping_adapter import FINGER_CHANNELS, VEST
+from ..mapping_adapter import FINGER_CHANNELS, VEST, tpose_check_messages
 from ..modal_runner import run_blocking
 from ..rig import RigBridge
 from . import registry
@@ -156,6 +156,7 @@ def run_take(context, obj, path, *, record=True, calibration="TAKE", speed=None,
                            source_types=take_setup(take)[0], position_part=mapping.position_part)
     session = LiveSession(obj, [ReplaySource(take, speed=speed)], config)
     session.messages.extend(take_damage_messages(take))  # what a damaged take skipped, with offsets
+    session.messages.extend(tpose_check_messages(cal))  # what was wrong with the calibration's T-pose
     bridge = RigBridge(obj)
     before = set(bpy.data.actions.keys())
     pose_before = bridge.read_pose(obj)

@@ -32,7 +32,7 @@ from ..devices.replay import ReplaySource
 from ..devices.sample import FLAG_STALE, FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
 from ..devices.source import SourceState
 from ..devices.takefile import TakeWriter
-from ..mapping_adapter import FINGER_CHANNELS, TRACKED_PARTS, TRACKERS, Mapping
+from ..mapping_adapter import FINGER_CHANNELS, TRACKED_PARTS, TRACKERS, Mapping, tpose_check_messages
 from ..rig_targets import capture_rig
 from . import registry
 from ..actions import ActionError, metadata as action_metadata
@@ -626,6 +626,8 @@ class LiveSession(TakeRecording, GloveCalibration):
         self.calibration_origin = origin
         path = save_calibration(self.object, calibration, tpose, origin=origin, performer=self.config.performer,
                                 performer_path=self.performer_path)
+        for level, text in tpose_check_messages(calibration):
+            self._message(level, text)
         self._message("INFO", f"calibrated '{self.object_name}' ({origin})"
                               + (f"; performer file {path}" if path else ""))
         return calibration

@@ -3,8 +3,8 @@ path, and the reconstruction of the shipped synthetic-performer takes on the sam
 
 Run `python tests/benchmarks/bench_mapping.py`. The per-frame cases replay the shipped
 pointing take frame by frame (four trackers + the glove, calibrated on its T-pose) through
-`TrackerMapper.map`, as the live session's pump does; `map_batch` maps the whole take at
-once. The reconstruction rows are `tests.support.take_analysis.reconstruction_report` per take:
+`TrackerMapper.map`, as the live session's pump does (also without the planted legs and
+the moving clavicles, to show what they cost); `map_batch` maps the whole take at once. The reconstruction rows are `tests.support.take_analysis.reconstruction_report` per take:
 hand error against the performer's ground truth scaled per eq. 1, and frames with an elbow
 inside the torso proxy. Prints a table and writes out/bench/mapping.json. Timings are
 reported, never asserted (DESIGN.md §5: mapping + pose write ≤ 0.5 ms per frame, of which
@@ -43,9 +43,9 @@ def _stats_ms(samples_ns):
             "mean_ms": float(a.mean()), "max_ms": float(a.max()), "frames": int(len(a))}
 
 
-def _calibrated_tracker_mapper(skeleton, take):
+def _calibrated_tracker_mapper(skeleton, take, **options):
     meta = take.header["metadata"]
-    mapper = TrackerMapper(skeleton, humanoid.BONE_MAP, tracker_point_offsets=meta["tracker_point_offsets"])
+    mapper = TrackerMapper(skeleton, humanoid.BONE_MAP, tracker_point_offsets=meta["tracker_point_offsets"], **options)
     mapper.calibrate(take_analysis.tpose_burst(take))
     times, trackers, fingers = take_analysis.tracker_frames(take)
     after = times >= take_analysis.calibration_window(take)[1]
@@ -53,8 +53,8 @@ def _calibrated_tracker_mapper(skeleton, take):
     return mapper, arrays, fingers["glove.R"][after]
 
 
-def bench_map(skeleton, take):
-    mapper, arrays, glove = _calibrated_tracker_mapper(skeleton, take)
+def bench_map(skeleton, take, **options):
+    mapper, arrays, glove = _calibrated_tracker_mapper(skeleton, take, **options)
     n = len(glove)
     frames = [{p: (a[i], b[i]) for p, (a, b) in arrays.items()} for i in range(n)]
     fingers = [{"glove.R": g} for g in glove.tolist()]
@@ -108,6 +108,9 @@ def main():
     live, batch = bench_map(skeleton, pointing)
     results["map"] = live
     results["map_batch"] = batch
+    # what the planted legs and the moving clavicles cost per frame (issue 14), same take
+    bare, _ = bench_map(skeleton, pointing, plant_feet=False, follow_shoulders=False)
+    results["map_without_legs_and_shoulders"] = bare
     results["vest_map"] = bench_vest(skeleton, read_take(TAKES / "pointing_vest.dbtake"))
     reports = {}
     for name in performer.TAKE_NAMES:
@@ -124,7 +127,8 @@ def main():
     results["elbow_in_torso_frames"] = int(sum(r["elbow_in_torso_frames"] for r in tracker_reports))
 
     print(f"{'per frame (pointing take, 4 trackers + glove)':<52} {'median ms':>10} {'p95 ms':>10} {'max ms':>10}")
-    for label, r in (("TrackerMapper.map", live), ("VestMapper.map (5 IMUs + hat)", results["vest_map"])):
+    for label, r in (("TrackerMapper.map", live), ("  without legs and clavicles", bare),
+                     ("VestMapper.map (5 IMUs + hat)", results["vest_map"])):
         print(f"{label:<52} {r['median_ms']:>10.3f} {r['p95_ms']:>10.3f} {r['max_ms']:>10.3f}")
     print(f"{'TrackerMapper.map_batch, ' + str(batch['frames']) + ' frames':<52} "
           f"{batch['per_frame_ms']:>10.4f} {'':>10} {'':>10}  ({batch['call_ms']:.0f} ms per call)")

@@ -430,3 +430,43 @@ def test_bad_input_is_named(calibration):
         SpineChain(RIG, ("thigh.L",), "head")
     with pytest.raises(SolverError, match="not a finite quaternion"):
         distribute_spine(SpineChain.from_bone_map(RIG, humanoid.BONE_MAP), RIG.rest_pose(), [np.nan, 0, 0, 0])
+
+
+def test_the_shoulder_point_leans_with_the_trunk(calibration):
+    """The whole performer leaning 30 degrees forward about the hips (a stiff bow, the arms
+    held in their T-pose): p follows the shoulders down and forward, so each hand's target is
+    the T-pose target leaned about the rig's root, and the root itself turns with the spine
+    tracker (its full orientation by default)."""
+    assert calibration.trunk_axis and calibration.head_shoulder_offset
+    rest = map_frame(calibration, _trackers(PERFORMER.rest_pose()))
+    pose = PERFORMER.rest_pose()
+    bow = quat.from_axis_angle([1.0, 0.0, 0.0], math.radians(30.0))     # the top toward -Y, the front
+    pose[PERFORMER.index("hips")] = quat.multiply(quat.conjugate(PERFORMER.rest_rotations[0]),
+                                                  quat.multiply(bow, PERFORMER.rest_rotations[0]))
+    full = Calibration.from_dict({**calibration.to_dict(), "heading_only": False})
+    leaned = map_frame(full, _trackers(pose))
+    root = leaned.root_position
+    for part in ("hand.L", "hand.R"):
+        expected = root + quat.rotate(bow, rest.positions[part] - rest.root_position)
+        # the rig's hips-to-shoulder height differs from the performer's scaled one: a few mm
+        assert np.linalg.norm(leaned.positions[part] - expected) < 0.01, part
+    # the same frame with the shoulder point held upright (an old calibration) lands far off
+    upright = Calibration.from_dict({**full.to_dict(), "trunk_axis": [], "head_shoulder_offset": []})
+    stiff = map_frame(upright, _trackers(pose))
+    assert np.linalg.norm(stiff.positions["hand.L"] - leaned.positions["hand.L"]) > 0.01
+    # one frame and a batch agree
+    batch = map_frame(full, {k: (np.array([p, p]), np.array([q, q])) for k, (p, q) in _trackers(pose).items()})
+    assert np.allclose(batch.positions["hand.R"][1], leaned.positions["hand.R"], atol=1e-12)
+    assert np.allclose(batch.shoulder_point[0], leaned.shoulder_point, atol=1e-12)
+
+
+def test_calibration_round_trips_its_trunk_and_checks_fields(calibration):
+    data = json.loads(json.dumps(calibration.to_dict()))
+    again = Calibration.from_dict(data)
+    assert again.trunk_axis == pytest.approx(calibration.trunk_axis)
+    assert again.head_shoulder_offset == pytest.approx(calibration.head_shoulder_offset)
+    # calibrations stored before these fields existed still load (p then stays upright)
+    old = {k: v for k, v in data.items() if k not in ("trunk_axis", "head_shoulder_offset", "tpose_checks")}
+    assert Calibration.from_dict(old).trunk_axis == ()
+    with pytest.raises(SolverError, match="trunk_axis"):
+        Calibration.from_dict({**data, "trunk_axis": [0.0, 0.0, 0.0]})

@@ -146,10 +146,11 @@ def test_locations_of_the_parents_and_the_upper_arm_are_followed(side):
         assert np.allclose(one.rotations, batch.rotations[i], rtol=0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("evidence", [{}, {"hand_swivel_weight": 1.0, "swivel_distance_gain": 1.0}])
 @pytest.mark.parametrize("side", SIDES)
-def test_single_pose_path_equals_batch(side):
+def test_single_pose_path_equals_batch(side, evidence):
     rng = np.random.default_rng(3)
-    chain = _chain(SKELETON, side)
+    chain = _chain(SKELETON, side, **evidence)
     n = 60
     pose = _random_parent_poses(rng, SKELETON, n)
     targets = _reachable_targets(rng, chain, pose)
@@ -414,11 +415,12 @@ def _path(side, n):
     return np.column_stack((x, y, z))
 
 
+@pytest.mark.parametrize("evidence", [{}, {"hand_swivel_weight": 1.0, "swivel_distance_gain": 1.0}])
 @pytest.mark.parametrize("rig", ["t_pose", "a_pose_rolled_unconnected"])
 @pytest.mark.parametrize("side", SIDES)
-def test_continuous_as_the_target_moves(rig, side):
+def test_continuous_as_the_target_moves(rig, side, evidence):
     skeleton = RIGS[rig]
-    chain = _chain(skeleton, side)
+    chain = _chain(skeleton, side, **evidence)
     n = 2000
     targets = _path(side, n)
     step = np.max(np.linalg.norm(np.diff(targets, axis=0), axis=-1))
@@ -429,13 +431,16 @@ def test_continuous_as_the_target_moves(rig, side):
     assert np.all(solved.reached)
     assert np.any(solved.swivel_angle > chain.default_swivel + 0.2)  # the torso was avoided
     dphi = np.abs(np.diff(solved.swivel_angle))
-    assert dphi.max() < 10.0 * step  # radians per metre of wrist travel: no jump
+    # radians per metre of wrist travel: no jump (the evidence terms make the elbow a little
+    # livelier, never discontinuous)
+    slope = 20.0 if evidence else 10.0
+    assert dphi.max() < slope * step
     for k in range(3):
         q = solved.rotations[:, k]
         assert np.all(np.sum(q[1:] * q[:-1], axis=-1) > 0.0)  # sign-continuous
-        assert _rotation_error(q[1:], q[:-1]).max() < 10.0 * step
+        assert _rotation_error(q[1:], q[:-1]).max() < slope * step
     dpos = np.linalg.norm(np.diff(solved.elbow_position, axis=0), axis=-1)
-    assert dpos.max() < 3.0 * step
+    assert dpos.max() < 0.3 * slope * step
     # the single-pose path, fed its own previous pose as a live session does, agrees
     current = pose.copy()
     for i in range(0, n, 97):
@@ -490,3 +495,47 @@ def test_bad_input_is_named():
         solve_arm(chain, rest, [0.5, 0.0])
     with pytest.raises(SolverError, match="radius"):
         TorsoCapsule(0, (0, 0, 0), 1, (0, 0, 0), float("nan"))
+
+
+@pytest.mark.parametrize("side", SIDES)
+def test_the_hand_orientation_moves_the_elbow_to_a_straight_wrist(side):
+    """With the hand evidence, a hand turned the way a forearm at some swivel would hold it
+    (a straight wrist) moves the elbow from the low default toward that swivel, the more
+    the closer the two agree; without it the elbow stays low."""
+    rng = np.random.default_rng(7)
+    low = _chain(SKELETON, side)
+    follow = _chain(SKELETON, side, hand_swivel_weight=1.0)
+    pose = SKELETON.rest_pose()
+    n = 40
+    targets = _reachable_targets(rng, low, np.tile(pose, (n, 1, 1)))
+    wanted = rng.uniform(low.default_swivel + 0.2, low.default_swivel + 1.2, n)
+    # the hand of a straight wrist at the wanted swivel: solve with it forced, read the hand
+    forced = solve_arm_batch(low, pose, targets, swivel=wanted, avoid_torso=False, sequence=False)
+    _, world = SKELETON.fk(forced.pose(pose))
+    straight = quat.multiply(world[:, low.forearm], SKELETON.rest_rotations[low.hand])
+    free = solve_arm_batch(follow, pose, targets, straight, avoid_torso=False, sequence=False)
+    default = solve_arm_batch(low, pose, targets, straight, avoid_torso=False, sequence=False)
+    assert np.allclose(default.swivel_angle, low.default_swivel)
+    moved = free.swivel_angle - low.default_swivel
+    assert np.all(moved > 0.0) and np.all(free.swivel_angle < wanted)
+    # the blend (ik's module docstring): |h x n| (1 + cos d) / 2 of the way, h the forearm axis
+    positions, _ = SKELETON.fk(forced.pose(pose))
+    axis = (forced.wrist_position - forced.elbow_position) / low.lower_length
+    arm = forced.wrist_position - positions[:, low.upper_arm]
+    arm /= np.linalg.norm(arm, axis=-1, keepdims=True)
+    perp = np.linalg.norm(np.cross(axis, arm), axis=-1)
+    delta = wanted - low.default_swivel
+    assert np.allclose(moved, perp * 0.5 * (1.0 + np.cos(delta)) * delta, atol=1e-9)
+
+
+def test_the_elbow_swings_out_as_the_hand_comes_in():
+    """With the distance term the starting swivel is the default plus gain (1 - d / reach)."""
+    chain = _chain(SKELETON, "R", swivel_distance_gain=1.0)
+    rest = SKELETON.rest_pose()
+    positions, _ = SKELETON.fk(rest)
+    shoulder = positions[chain.upper_arm]
+    reach = chain.upper_length + chain.lower_length
+    share = np.linspace(0.35, 0.95, 7)
+    targets = shoulder + np.outer(share * reach, [-0.3, -0.9, -0.3] / np.linalg.norm([-0.3, -0.9, -0.3]))
+    solved = solve_arm_batch(chain, rest, targets, avoid_torso=False, sequence=False)
+    assert np.allclose(solved.swivel_angle, chain.default_swivel + 1.0 * (1.0 - share), atol=1e-9)

@@ -179,9 +179,16 @@ def test_map_equals_map_batch_with_gaps_and_glove(mapper, demo_motion):
     # every bone's quaternion track is sign-continuous (an Action without flips)
     stacked = np.concatenate((first.rotations, second.rotations))
     assert np.all(np.sum(stacked[1:] * stacked[:-1], axis=-1) >= 0.0)
-    # legs stay at rest
-    for name in ("thigh.L", "shin.R", "foot.L", "toe.R"):
+    # the toes keep their rest pose; the feet stay planted where the first frame put them
+    # (within 0.1 mm: when the root rises above its rest height the straight leg's
+    # soft limit lifts the ankle that little)
+    for name in ("toe.L", "toe.R"):
         assert np.allclose(stacked[:, RIG.index(name)], quat.IDENTITY)
+    translations = np.concatenate((first.translations, second.translations))
+    pos, _ = RIG.fk(stacked, translations)
+    for name in ("foot.L", "foot.R", "toe.L"):
+        track = pos[:, RIG.index(name)]
+        assert np.allclose(track, track[0], atol=1e-4), name
 
 
 def test_missing_parts_hold_their_last_value(mapper, demo_motion):
