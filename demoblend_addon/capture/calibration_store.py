@@ -207,11 +207,28 @@ def check_calibration_fields(kind, data, where, prefix=""):
     fields.vector("spine_point_offset", 3, BODY_OFFSET_MAX_M)
     fields.vector("up", 3, 1e3, required=False)
     fields.vector("trunk_axis", 3, 1e3, required=False, allow_empty=True)
+    fields.vector("head_shoulder_offset", 3, BODY_OFFSET_MAX_M, required=False, allow_empty=True)
+    checks = fields.get("tpose_checks", False)
+    if checks is not _ABSENT:
+        if not isinstance(checks, list) or len(checks) > 32:
+            fields.fail("tpose_checks", f"must be a list of up to 32 checks, not {_json_type(checks)}")
+        for k, check in enumerate(checks):
+            _tpose_check(_Fields(where, check, f"{prefix}tpose_checks[{k}]."))
     fields.flag("heading_only")
     fields.table("tracker_point_offsets", lambda f, key, value: f.vector(key, 3, BODY_OFFSET_MAX_M, value=value),
                  required=False)
     fields.table("rig_point_offsets", lambda f, key, value: f.vector(key, 3, EXTENT_MAX, value=value),
                  required=False)
+
+
+def _tpose_check(entry):
+    """One stored T-pose check (`solver.tpose_checks.TposeCheck.to_dict()`)."""
+    for name in ("field", "unit", "message"):
+        entry.text(name)
+    entry.text("severity", choices=("ok", "warning", "error"))
+    entry.number("measured", -1e6, 1e6)
+    entry.number("limit", -1e6, 1e6)
+    entry.flag("ok")
 
 
 def _tpose_entry(fields, part, value):

@@ -449,6 +449,12 @@ WRONG_FIELDS = [
                                                                  r"a list of 4 numbers, not a list of 2"),
     (("calibration", "rig_root_position"), None, r"field 'calibration\.rig_root_position' must be a list of 3 numbers, "
                                                   r"not null"),
+    (("calibration", "head_shoulder_offset"), [0.0, 1e5, 0.0],
+     r"field 'calibration\.head_shoulder_offset\[1\]' is out of range"),
+    (("calibration", "tpose_checks"), {"field": "arm.L"}, r"field 'calibration\.tpose_checks' must be a list"),
+    (("calibration", "tpose_checks"), [{"field": "arm.L", "measured": "low", "limit": 5.0, "unit": "deg", "ok": False,
+                                        "severity": "warning", "message": "left arm 10 deg low"}],
+     r"field 'calibration\.tpose_checks\[0\]\.measured' must be a number, not text"),
 ]
 
 
