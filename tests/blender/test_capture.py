@@ -61,6 +61,7 @@ def m(ext):
         mdv1 = ext("demoblend_addon.devices.mdv1")
         serial_sources = ext("demoblend_addon.devices.serial_sources")
         wiimote = ext("demoblend_addon.devices.wiimote")
+        wiimote_source = ext("demoblend_addon.devices.wiimote_source")
         ops = ext("operators.capture")
     return Modules
 
@@ -668,30 +669,30 @@ def test_stream_without_a_take_runs_the_configured_devices_blocking_in_backgroun
 def test_a_controller_command_is_a_row_of_the_table_and_the_controller_is_known_by_its_type(m):
     commands, Sample, Kind = m.commands, m.sample.Sample, m.sample.Kind
     bits = m.wiimote.BUTTON_BITS
-    plus_and_a = bits["plus"] | bits["a"]
-    sample = Sample("remote", "buttons", 0, None, None, Kind.BUTTONS, (plus_and_a, plus_and_a, 0))
+    minus_and_a = bits["minus"] | bits["a"]
+    sample = Sample("remote", "buttons", 0, None, None, Kind.BUTTONS, (minus_and_a, minus_and_a, 0))
     # by type: a WiiMote named "remote" is a controller, a device named "wiimote" of another type is not
-    assert commands.presses_in(sample, {"remote": m.wiimote.WiiMoteSource.source_type}) == [
+    assert commands.presses_in(sample, {"remote": m.wiimote_source.WiiMoteSource.source_type}) == [
         ("wiimote", "a", "record_toggle")]
     named_wiimote = Sample("wiimote", "buttons", 0, None, None, Kind.BUTTONS, sample.data)
     assert commands.presses_in(named_wiimote, {"wiimote": "serial.5dt"}) == []
     taken = []
     commands.add_command("example_next", lambda press: taken.append(press.label) or True, "the next example",
                          label="next")
-    commands.bind("wiimote", "plus", "example_next")
+    commands.bind("wiimote", "minus", "example_next")  # a button no every-phase row has
     try:
         presses = commands.presses_in(sample, {"remote": "hid.wiimote"})
-        assert presses == [("wiimote", "plus", "example_next"), ("wiimote", "a", "record_toggle")]
-        press = commands.Press(None, "example_next", "wiimote", "plus", "remote", 0, None)
-        assert commands.run_press(press) and taken == ["remote Plus"]
-        assert "Plus: next" in commands.button_legend("wiimote")
+        assert presses == [("wiimote", "a", "record_toggle"), ("wiimote", "minus", "example_next")]  # in bit order
+        press = commands.Press(None, "example_next", "wiimote", "minus", "remote", 0, None)
+        assert commands.run_press(press) and taken == ["remote Minus"]
+        assert "Minus: next" in commands.button_legend("wiimote")
         with pytest.raises(ValueError, match="exists already"):
             commands.add_command("example_next", lambda press: True, "again")
     finally:
         commands.remove_command("example_next")
-    assert ("wiimote", "plus") not in commands.BINDINGS and "example_next" not in commands.COMMANDS
+    assert ("wiimote", "minus") not in commands.BINDINGS and "example_next" not in commands.COMMANDS
     legend = commands.button_legend("wiimote")  # the capture's rows first; other tools may add theirs
-    assert legend.startswith("A: record  B: stroke  Home: calibrate") and "Plus" not in legend
+    assert legend.startswith("A: record  B: stroke  Home: calibrate") and "Minus" not in legend
 
 
 def _event(kind, value="PRESS", ctrl=False, shift=False):

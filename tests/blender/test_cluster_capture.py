@@ -320,8 +320,9 @@ def test_the_preferences_edit_a_binding_and_the_new_binding_takes_effect(rig, m,
         # left made example 1 active, + (now: the next example) example 2; no mark moved
         assert cluster.active_example_index == 1
         assert [m.actions.param_frame(e.action) for e in cluster.examples] == marked
-        prefs.wiimote_modeling_plus = ""  # empty: the every-phase binding (none for +)
-        assert commands.binding("wiimote", "plus", "MODELING") is None
+        prefs.wiimote_modeling_plus = ""  # empty: the every-phase binding (the follow's tilt toggle)
+        assert commands.binding("wiimote", "plus", "MODELING") == commands.BINDINGS[("wiimote", "plus")] \
+            == "target_tilt_toggle"
     finally:
         prefs.wiimote_modeling_plus = P.DEFAULT_MAPPING["plus"][0]
     # the default again: + nudges the mark of example 1 (made active by left) one frame forward
