@@ -49,7 +49,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .devices.sample import Kind
-from .devices.wiimote import BUTTON_BITS, WiiMoteSource
+from .devices.wiimote import BUTTON_BITS
+from .devices.wiimote_source import WiiMoteSource
 
 #: a WiiMote: the live source's type, and the type the shipped takes' headers give it
 WIIMOTE = "wiimote"

@@ -32,7 +32,7 @@ import numpy as np
 
 from ...solver.errors import SolverError
 from ..devices.checks import MAX_ABS_POSITION_M, MAX_ABS_SCALAR
-from ..devices.takefile import _not_regular as not_a_regular_file
+from ..devices.take_reader import not_regular as not_a_regular_file
 from ..mapping_adapter import TRACKERS, VEST, calibration_from_dict, calibration_kind, calibration_mismatch
 from . import registry
 from .common import CaptureError, armature_bone_map, mapping_for, utc_now

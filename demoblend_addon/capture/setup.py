@@ -45,7 +45,7 @@ def sources_from_settings(settings, gloves=None):
 
     gloves: {glove channel: open/fist readings} (the armature's): a replayed take's raw
     glove readings are normalised through them, as `demoblend.stream(take=...)` does."""
-    from ..devices import serial_sources, vmc, vrpn, wiimote  # device modules load when first streamed
+    from ..devices import serial_sources, vmc, vrpn, wiimote_source  # device modules load when first streamed
 
     sources = []
     if settings.use_replay:
@@ -71,7 +71,7 @@ def sources_from_settings(settings, gloves=None):
     if settings.use_imu:
         sources.append(serial_sources.Bno08xRvcSource(port=settings.imu_port, channel=settings.imu_channel))
     if settings.use_wiimote:
-        sources.append(wiimote.WiiMoteSource())
+        sources.append(wiimote_source.WiiMoteSource())
     if not sources:
         raise CaptureError("no device source is enabled: turn one on in the DemoBlend Devices panel")
     return sources

@@ -22,8 +22,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from .device_clock import sequence_gap
 from .sample import Kind, Sample
-from .source import sequence_gap
 
 log = logging.getLogger(__name__)
 

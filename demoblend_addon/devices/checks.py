@@ -7,9 +7,9 @@ from 1 (a zero quaternion included) must never reach a clock, a pose or an Actio
 
 Two users, one set of rules:
 
-* :meth:`~.source.Source._publish` runs :func:`sample_problem` on every new sample of every
-  source (VMC, VRPN, the serial devices, the WiiMote, replayed takes). A sample with a
-  problem is not passed on: it is counted (``stats.malformed`` and ``stats.rejected_values``),
+* :meth:`~.source.Source._publish` runs every new sample of every source (VMC, VRPN, the
+  serial devices, the WiiMote, replayed takes) through its :class:`SampleScreen`, which
+  applies :func:`sample_problem`. A sample with a problem is not passed on: it is counted (``stats.malformed`` and ``stats.rejected_values``),
   its channel is flagged (``Source.flagged_channels``) and, when the channel had a good value
   before, that value is re-published flagged ``FLAG_UNTRACKED`` in its place -- what the vest
   already does for a sensor that reports a fault.
@@ -25,10 +25,17 @@ decides on ``None`` / not ``None`` only.
 
 from __future__ import annotations
 
+import logging
 import math
-from typing import Sequence
+import threading
+import time
+from dataclasses import replace
+from typing import Callable, Sequence
 
-from .sample import Kind, Sample
+from .sample import FLAG_STALE, FLAG_UNTRACKED, POSE_LIKE_KINDS, Kind, Sample
+from .source_records import ChannelFlag, SourceStats
+
+log = logging.getLogger(__name__)
 
 #: a position coordinate further than this (metres) is absurd for a motion-capture volume
 MAX_ABS_POSITION_M = 1e4
@@ -124,3 +131,60 @@ def sample_problem(sample: Sample) -> str | None:
     if kind is Kind.SCALARS or kind is Kind.ACCEL:
         return values_problem(data, MAX_ABS_SCALAR)
     return None  # buttons: integers decoded from bytes
+
+
+class SampleScreen:
+    """One source's use of :func:`sample_problem`: the samples it may pass on.
+
+    A refused sample is counted (``stats.malformed`` and ``stats.rejected_values``), its
+    channel flagged (:meth:`flagged`, at most ``max_flagged`` channels: names come from the
+    network) and, for a pose-like kind, its channel's last good value is put in its place
+    flagged ``FLAG_UNTRACKED`` (nothing, when the channel never had one). Thread-safe."""
+
+    def __init__(self, source: str, stats: SourceStats) -> None:
+        self.source = source
+        self.stats = stats
+        self._lock = threading.Lock()
+        self._flagged: dict[str, ChannelFlag] = {}
+
+    def flagged(self) -> dict[str, ChannelFlag]:
+        """Channels whose values were refused: channel -> ChannelFlag (a copy)."""
+        with self._lock:
+            return dict(self._flagged)
+
+    def screen(self, samples: list[Sample], last_good: Callable[[tuple[str, str, Kind]], Sample | None],
+               max_flagged: int) -> list[Sample]:
+        """``samples`` itself when every one is usable (the common case), else a new list with
+        every unusable one replaced or dropped. ``last_good((source, channel, kind))`` is the
+        newest good sample published before this batch."""
+        for sample in samples:
+            if sample_problem(sample) is not None:
+                break
+        else:
+            return samples
+        kept: list[Sample] = []
+        good_in_batch: dict[tuple[str, str, Kind], Sample] = {}
+        stats = self.stats
+        for sample in samples:
+            problem = sample_problem(sample)
+            key = (sample.source, sample.channel, sample.kind)
+            if problem is None:
+                kept.append(sample)
+                good_in_batch[key] = sample
+                continue
+            with self._lock:
+                stats.malformed += 1
+                stats.rejected_values += 1
+                flag = self._flagged.get(sample.channel)
+                if flag is not None or len(self._flagged) < max_flagged:
+                    self._flagged[sample.channel] = ChannelFlag(sample.channel, problem,
+                                                                1 if flag is None else flag.rejected + 1)
+            good = good_in_batch.get(key) or last_good(key)
+            if stats.rejected_values == 1:
+                log.warning("%s: refused a sample on %s (%s); further ones are counted in "
+                            "stats.rejected_values", self.source, sample.channel, problem)
+            if good is not None and sample.kind in POSE_LIKE_KINDS:  # events are never invented
+                t_host_ns = sample.t_host_ns if isinstance(sample.t_host_ns, int) else time.monotonic_ns()
+                kept.append(replace(good, t_host_ns=t_host_ns, t_device=None, seq=None,
+                                    flags=(good.flags | FLAG_UNTRACKED) & ~FLAG_STALE))
+        return kept

@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
 from ._quat import quat_multiply
+from .device_clock import sequence_gap
 from .framing import DEFAULT_MAX_FRAME, CobsFrameSplitter, FramingError, cobs_decode, crc16, encode_frame
 from .glove import normalised_fingers
 from .sample import FLAG_UNTRACKED, Kind, Sample
-from .source import sequence_gap
 
 log = logging.getLogger(__name__)
 

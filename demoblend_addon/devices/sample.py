@@ -17,6 +17,10 @@ class Kind(str, Enum):
     ACCEL = "accel"              # data: (ax, ay, az) in g
 
 
+#: Kinds a live view may coalesce to the newest per channel. Everything else is an event.
+POSE_LIKE_KINDS = frozenset({Kind.POSE, Kind.ORIENTATION, Kind.SCALARS, Kind.ACCEL})
+
+
 # Sample.flags bits
 FLAG_STALE = 1        # the source re-sent its last value after a timeout
 FLAG_UNTRACKED = 2    # the device says the body is not tracked (occluded, no fix)

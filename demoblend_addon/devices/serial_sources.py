@@ -16,7 +16,8 @@ import time
 from typing import Any, Callable, Mapping, Sequence
 
 from . import bno08x, glove, mdv1
-from .source import DeviceClock, FatalSourceError, ThreadedSource, TransportLost
+from .device_clock import DeviceClock
+from .source import FatalSourceError, ThreadedSource, TransportLost
 
 log = logging.getLogger(__name__)
 

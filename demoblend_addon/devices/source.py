@@ -83,13 +83,13 @@ Writing a threaded source: subclass :class:`ThreadedSource` and implement
 ``_read(timeout_s) -> list[Sample]``
     Block at most ``timeout_s`` for data; return the samples of every frame completed
     (possibly ``[]``). Stamp ``t_host_ns = time.monotonic_ns()`` when a frame completes (or
-    map the device clock with :class:`DeviceClock`). Raise an exception from
+    map the device clock with :class:`~.device_clock.DeviceClock`). Raise an exception from
     ``transport_errors`` (``OSError``, ``serial.SerialException`` -- itself an ``OSError`` --
     or :class:`TransportLost`) when the device is gone; raise :class:`EndOfStream` when a
     finite stream (a take file) is exhausted; raise :class:`FatalSourceError` for a problem
     that retrying cannot fix (e.g. a protocol version mismatch). Count bad frames in
     ``self.stats.malformed`` and sequence gaps in ``self.stats.gaps`` (see
-    :class:`SequenceCounter`) -- a parser never raises on bad bytes.
+    :class:`~.device_clock.SequenceCounter`) -- a parser never raises on bad bytes.
 ``_write(command)``
     Send one command from the outbox (called only from the reader thread, between reads,
     at most once per ``min_write_interval_s``). Commands are whatever the subclass accepts
@@ -129,6 +129,11 @@ as a loss), reconnection with exponential back-off ``backoff_initial_s`` (0.5 s)
 joined; ``_disconnect()`` always runs).
 
 Thread-safety: ``drain``, ``send``, ``state`` and ``stats`` may be used from any thread.
+
+Around it: :mod:`.device_clock` (device clocks, sequence gaps), :mod:`.source_records`
+(stats, failures, flags), :mod:`.outbox` (the command outbox), :class:`~.checks.SampleScreen`
+(refused values). This module stays over ~600 lines for one reason: this contract, kept whole
+beside the two classes it specifies (Source, ThreadedSource: ~580 lines of code).
 """
 
 from __future__ import annotations
@@ -138,16 +143,15 @@ import enum
 import logging
 import threading
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 from typing import Any, Callable, Iterable
 
-from .checks import sample_problem, usable_device_time
-from .sample import FLAG_STALE, FLAG_UNTRACKED, Kind, Sample
+from .checks import SampleScreen
+from .outbox import Outbox, OutboxEntry
+from .sample import FLAG_STALE, POSE_LIKE_KINDS, Kind, Sample
+from .source_records import ChannelFlag, FailureLog, SourceFailure, SourceStats
 
 log = logging.getLogger(__name__)
-
-#: Kinds a live view may coalesce to the newest per channel. Everything else is an event.
-POSE_LIKE_KINDS = frozenset({Kind.POSE, Kind.ORIENTATION, Kind.SCALARS, Kind.ACCEL})
 
 SampleSink = Callable[[Sample], Any]
 
@@ -172,61 +176,6 @@ class FatalSourceError(Exception):
     """A problem retrying cannot fix (bad settings, protocol version mismatch)."""
 
 
-@dataclass
-class SourceStats:
-    """Counters of one source. Mutated by the reader thread; read them from anywhere."""
-
-    received: int = 0      # samples published
-    packets: int = 0       # transport frames/packets/datagrams read (subclasses count)
-    malformed: int = 0     # frames that failed to parse, wrong checksum, bad framing
-    gaps: int = 0          # samples missing according to the device's sequence numbers
-    reconnects: int = 0    # successful connections after a loss
-    connect_failures: int = 0  # attempts to connect that failed
-    coalesced: int = 0     # pose-like samples skipped by newest-only drains or queue compaction
-    stale_events: int = 0  # times the source went STALE
-    sent: int = 0          # output commands written
-    send_errors: int = 0   # output commands that failed to write
-    send_dropped: int = 0  # output commands dropped because the outbox was full
-    send_coalesced: int = 0  # pending state commands replaced by a newer one with the same key
-    send_expired: int = 0  # one-shot commands dropped because they were still queued too long
-    sink_errors: int = 0   # exceptions raised by sinks (logged, not propagated)
-    rejected_values: int = 0  # samples with non-finite/absurd values (also counted in malformed)
-    channel_stale_events: int = 0  # times one channel went silent among live ones and was held
-    reader_failures: int = 0  # times the reader failed (connect, loss, error) and was restarted
-
-    def snapshot(self) -> dict[str, int]:
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class SourceFailure:
-    """What went wrong with a source, for the session and the UI to read (never parse text).
-
-    ``phase`` says where: ``"connect"`` (the transport could not be opened), ``"lost"`` (a
-    transport error while streaming: unplugged, server closed), ``"reader"`` (an unexpected
-    exception in the reader -- a bug or a hostile input the parsers did not catch), or
-    ``"fatal"`` (retrying cannot help; the reader stopped). ``retrying`` is False only for
-    fatal failures. ``repeats`` counts identical failures in a row (same phase, exception
-    type and reason): the source reports the first one and only counts the others."""
-
-    source: str
-    phase: str
-    reason: str
-    exception: str            # the exception's class name
-    retrying: bool
-    repeats: int = 1
-    t_monotonic: float = 0.0  # time.monotonic() of the first of the repeats
-
-
-@dataclass(frozen=True)
-class ChannelFlag:
-    """Why a channel's values were refused: the latest reason and how many samples."""
-
-    channel: str
-    reason: str
-    rejected: int
-
-
 class Source:
     """Base of every source: state, counters, the sample queue, the outbox and sinks.
 
@@ -248,19 +197,16 @@ class Source:
         self._pending: list[Sample] = []
         self._pending_poses = 0
         self._last_pose: dict[tuple[str, str, Kind], Sample] = {}
-        # entries (command, coalesce key or None, expiry deadline on self.clock or None)
-        self._outbox: collections.deque[tuple[Any, Any, float | None]] = collections.deque()
+        self._outbox = Outbox(self.stats)
         self._sinks: list[SampleSink] = []
         self._state = SourceState.DISCONNECTED
         self._state_reason = "not started"
         self._opened = False
         self._closed = False
-        self._flagged: dict[str, ChannelFlag] = {}
+        self._screen = SampleScreen(name, self.stats)
         # per (source, channel, kind): [monotonic arrival of the newest sample, period estimate s]
         self._arrivals: dict[tuple[str, str, Kind], list[float]] = {}
-        self._last_error: SourceFailure | None = None
-        self._repeat_key: tuple | None = None  # what the last failure was, to count repeats
-        self._new_failures: collections.deque[SourceFailure] = collections.deque(maxlen=16)
+        self._failures = FailureLog()
 
     # ----- state -----------------------------------------------------------------------
     @property
@@ -280,42 +226,25 @@ class Source:
     @property
     def last_error(self) -> SourceFailure | None:
         """The most recent failure (None until one happens); kept after recovery."""
-        return self._last_error
+        return self._failures.last
 
     def pop_failures(self) -> list[SourceFailure]:
         """Failures not reported yet, oldest first: each distinct failure appears once
         (identical repeats only raise ``last_error.repeats``). Any thread."""
-        with self._lock:
-            found = list(self._new_failures)
-            self._new_failures.clear()
-        return found
+        return self._failures.pop()
 
     def _note_failure(self, phase: str, exc: BaseException, retrying: bool) -> bool:
         """Record a failure; True when it is new (not a repeat of the last one)."""
-        reason = str(exc) or type(exc).__name__
-        key = (phase, reason, type(exc).__name__, retrying)
-        with self._lock:
-            previous = self._last_error
-            if previous is not None and key == self._repeat_key:
-                self._last_error = replace(previous, repeats=previous.repeats + 1)
-                return False
-            failure = SourceFailure(self.name, phase, reason, type(exc).__name__, retrying,
-                                    t_monotonic=time.monotonic())
-            self._last_error = failure
-            self._repeat_key = key
-            self._new_failures.append(failure)
-        return True
+        return self._failures.note(self.name, phase, exc, retrying)
 
     def _recovered(self) -> None:
         """The source worked well again: the next failure is news even if it is the same."""
-        with self._lock:
-            self._repeat_key = None
+        self._failures.recovered()
 
     @property
     def flagged_channels(self) -> dict[str, ChannelFlag]:
         """Channels whose values were refused (non-finite, absurd): channel -> ChannelFlag."""
-        with self._lock:
-            return dict(self._flagged)
+        return self._screen.flagged()
 
     @property
     def stale_channels(self) -> list[str]:
@@ -385,10 +314,7 @@ class Source:
         if not samples:
             return
         if count:
-            for sample in samples:
-                if sample_problem(sample) is not None:
-                    samples = self._replace_rejected(samples)
-                    break
+            samples = self._screen.screen(samples, self._last_good, self.max_flagged_channels)
             if not samples:
                 return
         now = time.monotonic()
@@ -431,33 +357,9 @@ class Source:
                                       self.name, sink)
                     break
 
-    def _replace_rejected(self, samples: list[Sample]) -> list[Sample]:
-        """The samples with every unusable one replaced (or dropped); see :meth:`_publish`."""
-        kept: list[Sample] = []
-        good_in_batch: dict[tuple[str, str, Kind], Sample] = {}
-        for sample in samples:
-            problem = sample_problem(sample)
-            key = (sample.source, sample.channel, sample.kind)
-            if problem is None:
-                kept.append(sample)
-                good_in_batch[key] = sample
-                continue
-            with self._lock:
-                self.stats.malformed += 1
-                self.stats.rejected_values += 1
-                flag = self._flagged.get(sample.channel)
-                if flag is not None or len(self._flagged) < self.max_flagged_channels:
-                    self._flagged[sample.channel] = ChannelFlag(sample.channel, problem,
-                                                                1 if flag is None else flag.rejected + 1)
-                good = good_in_batch.get(key) or self._last_pose.get(key)
-            if self.stats.rejected_values == 1:
-                log.warning("%s: refused a sample on %s (%s); further ones are counted in "
-                            "stats.rejected_values", self.name, sample.channel, problem)
-            if good is not None and sample.kind in POSE_LIKE_KINDS:
-                t_host_ns = sample.t_host_ns if isinstance(sample.t_host_ns, int) else time.monotonic_ns()
-                kept.append(replace(good, t_host_ns=t_host_ns, t_device=None, seq=None,
-                                    flags=(good.flags | FLAG_UNTRACKED) & ~FLAG_STALE))
-        return kept
+    def _last_good(self, key: tuple[str, str, Kind]) -> Sample | None:
+        with self._lock:
+            return self._last_pose.get(key)
 
     def drain(self, newest_only: bool = False) -> list[Sample]:
         """Every sample since the last drain, or (``newest_only``) every event plus the newest
@@ -508,52 +410,21 @@ class Source:
 
         A command with a ``coalesce_key`` replaces a pending one with the same key; one with
         an expiry is dropped if still queued when it expires (see the module docstring)."""
-        key = getattr(command, "coalesce_key", None)
         expiry_s = self._command_expiry_s(command)
         deadline = None if expiry_s is None else self.clock() + expiry_s
-        with self._lock:
-            outbox = self._outbox
-            if key is not None:
-                kept = [entry for entry in outbox if entry[1] != key]
-                if len(kept) != len(outbox):
-                    self.stats.send_coalesced += len(outbox) - len(kept)
-                    outbox.clear()
-                    outbox.extend(kept)
-            if len(outbox) >= self.outbox_maxlen:
-                victim = next((entry for entry in outbox if entry[1] is None), outbox[0])
-                outbox.remove(victim)
-                self.stats.send_dropped += 1
-            outbox.append((command, key, deadline))
+        self._outbox.put(command, getattr(command, "coalesce_key", None), deadline, self.outbox_maxlen)
 
-    def _pop_entry(self) -> tuple[Any, Any, float | None] | None:
+    def _pop_entry(self) -> OutboxEntry | None:
         """The next command entry that has not expired (expired ones are counted and dropped)."""
-        now = None
-        with self._lock:
-            outbox = self._outbox
-            while outbox:
-                entry = outbox.popleft()
-                deadline = entry[2]
-                if deadline is not None:
-                    now = self.clock() if now is None else now
-                    if now > deadline:
-                        self.stats.send_expired += 1
-                        continue
-                return entry
-        return None
+        return self._outbox.pop(self.clock)
 
     def _pop_command(self) -> Any | None:
         entry = self._pop_entry()
         return None if entry is None else entry[0]
 
-    def _requeue_entry(self, entry: tuple[Any, Any, float | None]) -> None:
-        """Put a command that failed to write back in front -- unless a newer state with the
-        same key was queued meanwhile, which supersedes it."""
-        with self._lock:
-            key = entry[1]
-            if key is not None and any(other[1] == key for other in self._outbox):
-                self.stats.send_coalesced += 1
-                return
-            self._outbox.appendleft(entry)
+    def _requeue_entry(self, entry: OutboxEntry) -> None:
+        """Put back a command that failed to write (:meth:`.outbox.Outbox.requeue`)."""
+        self._outbox.requeue(entry)
 
     def _requeue_command(self, command: Any) -> None:
         self._requeue_entry((command, getattr(command, "coalesce_key", None), None))
@@ -856,147 +727,3 @@ class ThreadedSource(Source):
             if self.min_write_interval_s:
                 return
 
-
-# ----- device clocks and sequence numbers ------------------------------------------------
-class Unwrapper:
-    """Turns a counter that wraps at ``modulus`` into a monotonically extended value.
-
-    A step backwards by more than half the modulus is taken as a wrap; smaller steps
-    backwards are reordering and are returned as-is (not unwrapped forward)."""
-
-    def __init__(self, modulus: float) -> None:
-        if modulus <= 0:
-            raise ValueError("modulus must be positive")
-        self.modulus = modulus
-        self._epoch = 0.0
-        self._last: float | None = None
-
-    def reset(self) -> None:
-        self._epoch = 0.0
-        self._last = None
-
-    def __call__(self, value: float) -> float:
-        last = self._last
-        if last is not None:
-            if value - last < -self.modulus / 2:
-                self._epoch += self.modulus
-            elif value - last > self.modulus / 2 and self._epoch >= self.modulus:
-                # a late sample from before the last wrap
-                return value + self._epoch - self.modulus
-        self._last = value
-        return value + self._epoch
-
-
-def sequence_gap(previous: int, current: int, modulus: int) -> int:
-    """Samples missing between two sequence numbers of a counter wrapping at ``modulus``.
-
-    0 for consecutive numbers; duplicates and reordered (older) numbers also give 0."""
-    step = (current - previous) % modulus
-    if step == 0 or step > modulus // 2:
-        return 0
-    return step - 1
-
-
-class SequenceCounter:
-    """Counts missing sequence numbers of one stream (wrapping at ``modulus``)."""
-
-    def __init__(self, modulus: int = 1 << 16) -> None:
-        self.modulus = modulus
-        self._previous: int | None = None
-        self.gaps = 0
-
-    def reset(self) -> None:
-        self._previous = None
-
-    def update(self, seq: int) -> int:
-        """Feed the next sequence number; returns how many were missing before it."""
-        previous = self._previous
-        missing = 0 if previous is None else sequence_gap(previous, seq, self.modulus)
-        if previous is None or (seq - previous) % self.modulus <= self.modulus // 2:
-            self._previous = seq % self.modulus
-        self.gaps += missing
-        return missing
-
-
-class DeviceClock:
-    """Maps a device clock (seconds) to host ``time.monotonic_ns()`` without jitter.
-
-    ``offset = min(t_host - t_device)`` over the last ``window_s`` seconds of host time: the
-    least-delayed sample of the window sets the offset, so transport jitter (which only ever
-    *adds* delay) does not show in the mapped times, and a mapped time is never later than
-    the host's arrival stamp of its sample. Drift between the clocks is followed as the
-    window slides. ``wrap_s`` unwraps a device clock that wraps (e.g. a u32 microsecond
-    counter: ``wrap_s=2**32 / 1e6``).
-
-    Jumps. A sample that arrives more than ``reset_after_s`` *before* it was sent (by the
-    current mapping) proves the device clock jumped forward: the mapping restarts at once.
-    A sample more than ``reset_after_s`` *late* is usually the host's fault (a stall that
-    delivers a burst of old samples) and must not move the mapping; only when every sample
-    for ``late_persist_s`` of host time is that late (a device that rebooted and restarted
-    its clock near zero) does the mapping restart, from the least-late of those samples.
-    """
-
-    def __init__(self, window_s: float = 5.0, wrap_s: float | None = None,
-                 reset_after_s: float = 1.0, late_persist_s: float = 0.5) -> None:
-        self.window_ns = int(window_s * 1e9)
-        self.reset_after_ns = int(reset_after_s * 1e9)
-        self.late_persist_ns = int(late_persist_s * 1e9)
-        self._unwrap = Unwrapper(wrap_s) if wrap_s else None
-        # monotonic deque of (t_host_ns, offset_ns) with increasing offsets: the front is the minimum
-        self._window: collections.deque[tuple[int, int]] = collections.deque()
-        # the current run of late samples: (host time of its first, (t_host_ns, offset_ns) of its least late)
-        self._late_run: tuple[int, tuple[int, int]] | None = None
-        self.resets = 0
-        self.refused = 0  # device times refused as unusable
-
-    def reset(self) -> None:
-        self._window.clear()
-        self._late_run = None
-        if self._unwrap is not None:
-            self._unwrap.reset()
-
-    @property
-    def offset_ns(self) -> int | None:
-        return self._window[0][1] if self._window else None
-
-    def to_host_ns(self, t_device_s: float, t_host_ns: int) -> int:
-        """The host time of a device timestamp, given the host time the sample arrived.
-
-        An unusable device time (non-finite, absurd: :func:`~.checks.usable_device_time`)
-        never reaches the mapping: the arrival time is returned as it is."""
-        if not usable_device_time(t_device_s):
-            self.refused += 1
-            return t_host_ns
-        if self._unwrap is not None:
-            t_device_s = self._unwrap(t_device_s)
-        device_ns = int(round(t_device_s * 1e9))
-        offset = t_host_ns - device_ns
-        window = self._window
-        if window:
-            current = window[0][1]
-            if offset < current - self.reset_after_ns:
-                # arrived "before it was sent": the device clock jumped forward
-                window.clear()
-                self._late_run = None
-                self.resets += 1
-            elif offset > current + self.reset_after_ns:
-                run = self._late_run
-                if run is None:
-                    run = self._late_run = (t_host_ns, (t_host_ns, offset))
-                elif offset < run[1][1]:
-                    run = self._late_run = (run[0], (t_host_ns, offset))
-                if t_host_ns - run[0] >= self.late_persist_ns:
-                    # late for long enough that it is the device clock, not a host stall
-                    window.clear()
-                    window.append(run[1])
-                    self._late_run = None
-                    self.resets += 1
-            else:
-                self._late_run = None
-        while window and window[-1][1] >= offset:
-            window.pop()
-        window.append((t_host_ns, offset))
-        horizon = t_host_ns - self.window_ns
-        while len(window) > 1 and window[0][0] < horizon:
-            window.popleft()
-        return device_ns + window[0][1]

@@ -51,9 +51,10 @@ from typing import Any, Mapping
 
 from ._quat import quat_multiply, quat_rotate
 from .checks import pose_problem, usable_device_time
+from .device_clock import DeviceClock
 from .osc import OscMessage, parse_packet
 from .sample import FLAG_UNTRACKED, Kind, Sample
-from .source import DeviceClock, FatalSourceError, ThreadedSource
+from .source import FatalSourceError, ThreadedSource
 
 log = logging.getLogger(__name__)
 

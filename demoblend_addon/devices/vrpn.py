@@ -33,8 +33,9 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from .device_clock import DeviceClock, SequenceCounter
 from .sample import Kind, Sample
-from .source import DeviceClock, FatalSourceError, SequenceCounter, ThreadedSource, TransportLost
+from .source import FatalSourceError, ThreadedSource, TransportLost
 
 log = logging.getLogger(__name__)
 

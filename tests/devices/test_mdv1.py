@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from demoblend_addon.devices import mdv1
+from demoblend_addon.devices.device_clock import DeviceClock
 from demoblend_addon.devices.framing import cobs_decode, crc16, encode_frame
 from demoblend_addon.devices.sample import FLAG_UNCALIBRATED, FLAG_UNTRACKED, Kind
-from demoblend_addon.devices.source import DeviceClock
 
 VEST_WIRE = bytes.fromhex("05010201 4D0440E2 01010240 01010101 0103D4D7 00")
 IDENTITY = (1.0, 0.0, 0.0, 0.0)

@@ -17,8 +17,9 @@ from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_message import OscMessage as PyOscMessage
 
 from demoblend_addon.devices import osc
+from demoblend_addon.devices.device_clock import DeviceClock
 from demoblend_addon.devices.sample import FLAG_STALE, FLAG_UNTRACKED, Kind
-from demoblend_addon.devices.source import DeviceClock, SourceState
+from demoblend_addon.devices.source import SourceState
 from demoblend_addon.devices.vmc import (
     DEFAULT_ADDRESS, DEFAULT_PORT, VMCSource, VmcDecoder, parse_vmc_packet, unity_to_blender_position,
     unity_to_blender_quaternion,

@@ -12,10 +12,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from demoblend_addon.devices.sample import FLAG_STALE, FLAG_UNTRACKED, Kind, Sample
-from demoblend_addon.devices.source import (
-    DeviceClock, FatalSourceError, SequenceCounter, Source, SourceState, ThreadedSource, TransportLost,
-    Unwrapper, sequence_gap,
-)
+from demoblend_addon.devices.device_clock import DeviceClock, SequenceCounter, Unwrapper, sequence_gap
+from demoblend_addon.devices.source import FatalSourceError, Source, SourceState, ThreadedSource, TransportLost
 
 
 def pose(channel: str, i: int, source: str = "test") -> Sample:

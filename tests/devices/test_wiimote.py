@@ -10,7 +10,7 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from demoblend_addon.devices import wiimote
+from demoblend_addon.devices import hid_transport, wiimote, wiimote_source
 from demoblend_addon.devices.sample import FLAG_UNCALIBRATED, Kind
 from demoblend_addon.devices.source import SourceState
 
@@ -285,7 +285,7 @@ INIT = [H("1110"), H("120431"), H("17 00 000016 000A")]
 
 
 def make_source(module, **options):
-    source = wiimote.WiiMoteSource(hid_module=module, **options)
+    source = wiimote_source.WiiMoteSource(hid_module=module, **options)
     source.backoff_initial_s = 0.05
     source.watchdog_s = None
     source.mode_refresh_s = 60.0  # the fakes send nothing unless told; keep write logs exact
@@ -299,7 +299,7 @@ def mode_reports(writes):
 @pytest.mark.parametrize("binding", BINDINGS)
 def test_adapter_zero_timeout_polls_without_blocking(binding):
     controller = FakeWiimote()
-    adapter = wiimote.HidAdapter(binding([controller]), WIIMOTE_PATH)
+    adapter = hid_transport.HidAdapter(binding([controller]), WIIMOTE_PATH)
     assert adapter.read(64, 0) == b""
     controller.inject(H("300008"))
     assert adapter.read(64, 0) == H("300008")
@@ -312,10 +312,11 @@ def test_adapter_zero_timeout_polls_without_blocking(binding):
 
 def test_discovery_filters_by_name_with_both_bindings():
     for binding in BINDINGS:
-        found = wiimote.find_wiimotes(binding([FakeWiimote()]))
+        found = wiimote_source.find_wiimotes(binding([FakeWiimote()]))
         assert [f["path"] for f in found] == [WIIMOTE_PATH]
-    assert wiimote.is_wiimote({"vendor_id": 0x057E, "product_id": 0x0306, "product_string": "Nintendo RVL-CNT-01"})
-    assert not wiimote.is_wiimote({"vendor_id": 0x057E, "product_id": 0x0307, "product_string": "Nintendo RVL-CNT-01"})
+    is_wiimote = wiimote_source.is_wiimote
+    assert is_wiimote({"vendor_id": 0x057E, "product_id": 0x0306, "product_string": "Nintendo RVL-CNT-01"})
+    assert not is_wiimote({"vendor_id": 0x057E, "product_id": 0x0307, "product_string": "Nintendo RVL-CNT-01"})
 
 
 @pytest.mark.parametrize("binding", BINDINGS)
@@ -331,7 +332,7 @@ def test_init_sequence_calibration_and_spacing(binding, wait_until):
     schedule = list(source.write_log)
     assert [report for _, report in schedule] == controller.written()
     times = [t for t, _ in schedule]
-    assert all(b - a >= wiimote.WiiMoteSource.min_write_interval_s for a, b in zip(times, times[1:])), \
+    assert all(b - a >= wiimote_source.WiiMoteSource.min_write_interval_s for a, b in zip(times, times[1:])), \
         "output reports closer than 10 ms"
     assert controller.written()[-1] == H("1000")  # rumble off on close
     assert controller.closed == 1
@@ -445,7 +446,7 @@ def test_commands_queued_while_away_keep_only_the_newest_state_and_drop_stale_pu
 
 
 def test_a_full_outbox_never_drops_a_rumble_off():
-    source = wiimote.WiiMoteSource(hid_module=CythonHidModule([]))
+    source = wiimote_source.WiiMoteSource(hid_module=CythonHidModule([]))
     source.rumble(True)
     source.rumble(False)
     for _ in range(source.outbox_maxlen + 10):
@@ -453,7 +454,7 @@ def test_a_full_outbox_never_drops_a_rumble_off():
     commands = []
     while (command := source._pop_command()) is not None:
         commands.append(command)
-    assert wiimote.Rumble(False) in commands and wiimote.Rumble(True) not in commands
+    assert wiimote_source.Rumble(False) in commands and wiimote_source.Rumble(True) not in commands
     assert len(commands) == source.outbox_maxlen
 
 
@@ -524,7 +525,7 @@ def test_no_binding_installed_is_a_clear_error(monkeypatch):
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", fake_import)
-    source = wiimote.WiiMoteSource()
+    source = wiimote_source.WiiMoteSource()
     source.start()
     try:
         assert source.wait_state([SourceState.ERROR], 3)
