@@ -13,6 +13,11 @@ Nothing here keys live: every device sample goes to the recorder from the reader
 while a take records, a pump now and then maps the frames whose samples are all in, so at
 stop only the last frames are mapped and one Action is written in bulk (`take_recording`).
 Glove calibration is `gloves.GloveCalibration`'s half of the session.
+
+Over ~600 lines on purpose: the pump, the recording watch, the calibration requests and the
+reliability guards (restarting readers, refused values, a rig edited mid-stream) are one
+state machine on one set of fields; writing a take (`take_recording`), the gloves
+(`gloves`) and the set-up (`setup`) are already their own rooms.
 """
 
 from __future__ import annotations
