@@ -155,17 +155,23 @@ class RigBridge:
         # the pose (one tag per write, not one per bone).
         armature_object.update_tag()
 
-    def _refuse_non_finite(self, values, what):
+    def row_writer(self, rows, rotations, locations):
+        """A `RowWriter` that writes the bones `rows` (solver indices) and keeps every other
+        bone at `rotations` / `locations` (the whole pose, solver order, (J, 4) / (J, 3))."""
+        return RowWriter(self, rows, rotations, locations)
+
+    def _refuse_non_finite(self, values, what, rows=None):
         """RigError naming the bone and the frame when a value to write is NaN, infinite or
         beyond Blender's float32 (it would become infinite there, and every evaluation after
-        would carry it)."""
+        would carry it). `rows`: the solver indices of `values`' rows (default: all bones)."""
         magnitude = np.abs(values)
         if magnitude.max() <= _FLOAT32_MAX:  # the common case in one reduction; False for NaN
             return
         import bpy
 
         bad = ~(magnitude <= _FLOAT32_MAX).all(axis=-1)
-        bone = self.skeleton.names[int(np.flatnonzero(bad)[0])]
+        first = int(np.flatnonzero(bad)[0])
+        bone = self.skeleton.names[first if rows is None else int(rows[first])]
         raise RigError(f"the {what} of bone '{bone}' at frame {bpy.context.scene.frame_current} is not finite "
                        f"({int(bad.sum())} bones in all): the pose was not written")
 
@@ -181,6 +187,74 @@ class RigBridge:
     def pose_matrices(self, armature_object):
         """Blender's evaluated armature-space `PoseBone.matrix` (J, 4, 4), solver order."""
         return _matrices(armature_object.pose.bones, "matrix")[self._to_pose]
+
+
+class RowWriter:
+    """Writes a few bones of a large armature every frame (a rig's controls) in bulk.
+
+    `foreach_set` writes every bone, so the whole pose lives here in Blender's own order and
+    type (float32, `pose.bones` order): a frame updates the rows of its bones and sets the
+    arrays whole -- what `RigBridge.write_pose` writes, without building and converting the
+    whole pose each frame. The other bones get the pose the writer was made with.
+    """
+
+    def __init__(self, bridge, rows, rotations, locations):
+        self.bridge = bridge
+        self.rows = np.asarray(rows, dtype=np.int64)
+        rotations = np.asarray(rotations, dtype=np.float64)
+        locations = np.asarray(locations, dtype=np.float64)
+        bridge._refuse_non_finite(rotations, "rotation")
+        bridge._refuse_non_finite(locations, "location")
+        n = bridge._n
+        self._rotations = np.empty((n, 4), dtype=np.float32)
+        self._locations = np.empty((n, 3), dtype=np.float32)
+        self._rotations[bridge._to_pose] = rotations
+        self._locations[bridge._to_pose] = locations
+        self._pose_rows = bridge._to_pose[self.rows]
+        self._flat_rotations, self._flat_locations = self._rotations.ravel(), self._locations.ravel()
+        self._other_mode = bridge._other_mode_among(self.rows)
+        self._eulers = None  # the bones' Euler rotations (pose order), once one of `rows` keeps an Euler mode
+        self._euler_modes = ()
+        self._axis_angle = ()
+
+    def _euler_bones(self, pose_bones):
+        """Split the rows in another rotation mode into Euler ones (written in one bulk set of
+        every bone's Euler rotation, as they hold it) and axis-angle ones (one by one)."""
+        modes = [(k, pose_bones[k].rotation_mode) for k in self._other_mode]
+        self._euler_modes = tuple((k, mode) for k, mode in modes if mode != "AXIS_ANGLE")
+        self._axis_angle = tuple(k for k, mode in modes if mode == "AXIS_ANGLE")
+        self._eulers = np.empty(self.bridge._n * 3, dtype=np.float32)
+        pose_bones.foreach_get("rotation_euler", self._eulers)
+
+    def write(self, armature_object, rotations, locations):
+        """The bones' rotations (R, 4) and locations (R, 3) (the order of `rows`) onto the armature."""
+        bridge = self.bridge
+        pose_bones = armature_object.pose.bones
+        if len(pose_bones) != bridge._n:
+            raise RigError(f"the bones of '{armature_object.name}' changed ({len(pose_bones)} bones, the pose is "
+                           f"for {bridge._n}): not written")
+        bridge._refuse_non_finite(rotations, "rotation", self.rows)
+        bridge._refuse_non_finite(locations, "location", self.rows)
+        self._rotations[self._pose_rows] = rotations
+        self._locations[self._pose_rows] = locations
+        pose_bones.foreach_set("rotation_quaternion", self._flat_rotations)
+        pose_bones.foreach_set("location", self._flat_locations)
+        if self._other_mode:
+            if self._eulers is None:
+                self._euler_bones(pose_bones)
+            if self._euler_modes:
+                from mathutils import Euler, Quaternion
+
+                eulers = self._eulers
+                for k, mode in self._euler_modes:  # as `_set_rotation_in_mode`: the Euler nearest the one held
+                    held = Euler(eulers[3 * k:3 * k + 3], mode)
+                    eulers[3 * k:3 * k + 3] = Quaternion(self._rotations[k]).to_euler(mode, held)
+                pose_bones.foreach_set("rotation_euler", eulers)
+            for k in self._axis_angle:
+                _set_rotation_in_mode(pose_bones[k], self._rotations[k])
+        # the tag Blender's own pose edits give (ID_RECALC_GEOMETRY): the pose re-evaluates,
+        # without the whole-object tag's cost
+        armature_object.update_tag(refresh={"DATA"})
 
 
 def _set_rotation_in_mode(pose_bone, q):

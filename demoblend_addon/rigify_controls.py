@@ -22,11 +22,14 @@ evaluation is needed to write a pose: Rigify's constraints then evaluate it as u
 the DEF bones land on the solved pose (tests/blender/test_real_rigs.py checks it through
 the depsgraph). A rig whose chain holds another constraint is refused with its name
 (`RigifyError`), and the stream falls back to telling the user (bone map detection says so).
+
+The live path pays for this once: at construction the placement is compiled
+(`_PlacementPlan`) into a few vectorised steps over all the bones at one depth of the
+dependency graph (chains of bones kept at their basis folded into one constant), and each
+frame writes only the controls' rows (`rig.RowWriter`).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -35,6 +38,8 @@ from ..solver.body import FINGERS, PHALANGES, SIDES
 from . import actions, anim, rig_profiles
 from .rig import RigError
 from .rig_targets import CaptureRig
+from .role_skeleton import CONJUGATE as _CONJUGATE, between_vectors as _between_vectors, mul as _mul, \
+    rotate as _rotate, slerp as _slerp
 
 #: the custom property of Rigify's limb switch: 1.0 = FK, 0.0 = IK
 IK_FK = "IK_FK"
@@ -171,7 +176,6 @@ class RigifyControlRig(CaptureRig):
         self.controls = [control for control, *_rest in self.table] + list(RESTING_CONTROLS)
         self.located = [control for control, _target, located, _shared in self.table if located]
         self._index = {n: i for i, n in enumerate(self.rig.skeleton.names)}
-        self._control_indices = tuple(self._index[c] for c in self.controls)
         rest = self.rig.skeleton.rest_matrices
         self._rest_pos = rest[:, :3, 3]
         self._rest_rot = quat.from_matrix(rest[:, :3, :3])
@@ -184,13 +188,9 @@ class RigifyControlRig(CaptureRig):
         # the bones between the controls, with what moves them, up to a control or a
         # role bone (whose place the solver gives)
         self._models = {}
-        self._relations = {}  # bone index -> its rest in its parent's rest (static)
-        self._constants = {}  # math backend -> what -> bone index -> static values in its form
-        self._offsets = {}    # control index -> its rest in its DEF bone's rest (static)
         self._known = set(self.controls) | set(self.skeleton.names)
         for control in self.controls:
             self._add_model(obj, obj.data.bones[control].parent.name if obj.data.bones[control].parent else None)
-        self._role_index = {n: j for j, n in enumerate(self.skeleton.names)}
         # control -> (DEF bone it follows, with location, shared twist); the resting ones last
         self._plan = {control: (target, located, shared) for control, target, located, shared in self.table}
         self._plan.update({control: (None, False, False) for control in RESTING_CONTROLS})
@@ -205,6 +205,8 @@ class RigifyControlRig(CaptureRig):
         self._switches = [switch.format(s=side) for switch in LIMB_SWITCHES for side in SIDES
                           if obj.pose.bones.get(switch.format(s=side)) is not None]
         self._switch_before = {}
+        self._placement = _PlacementPlan(self)
+        self._writer = None  # the rig's RowWriter, made at the first frame
 
     def _add_model(self, obj, name):
         """Models of a bone and its ancestors (and their constraint targets), up to a known bone."""
@@ -253,9 +255,13 @@ class RigifyControlRig(CaptureRig):
         obj.update_tag()
 
     def write_pose(self, obj, rotations, translations):
-        """One solved frame onto the controls, in bulk."""
-        rig_rotations, rig_locations = self.control_channels(rotations, translations)
-        self.rig.write_pose(obj, rig_rotations, rig_locations, changed=self._control_indices)
+        """One solved frame onto the controls, in bulk: only the controls' rows change (every
+        other bone is written as it was held when this was built, as a whole-pose write would)."""
+        control_rot, control_loc = self._placement.evaluate(np.asarray(rotations, dtype=float),
+                                                            np.asarray(translations, dtype=float))
+        if self._writer is None:
+            self._writer = self.rig.row_writer(self._placement.channel_rows, self._held_rot, self._held_loc)
+        self._writer.write(obj, control_rot, control_loc)
 
     def write_action(self, obj, rotations, translations, frames, *, name, param_frame=None, metadata=None):
         """A take as one Action keying the controls (and the arms' switch at FK); returns it."""
@@ -279,185 +285,31 @@ class RigifyControlRig(CaptureRig):
 
     def control_channels(self, rotations, translations):
         """Local channels ((..., J, 4), (..., J, 3), the rig's order) putting the controls where
-        the solved DEF pose needs them; every other bone keeps its basis. One frame is
-        computed on float tuples (the live path), a batch on arrays (a take)."""
+        the solved DEF pose needs them; every other bone keeps its basis. One frame or a
+        batch (a take) in the same vectorised pass (`_PlacementPlan`)."""
         rotations = np.asarray(rotations, dtype=float)
         lead = rotations.shape[:-2]
-        B = _FLOATS if not lead else _Arrays(lead)
-        if lead:
-            pos, standing_rot = self.skeleton.fk(rotations, np.asarray(translations, dtype=float))
-        else:  # one frame: forward kinematics on floats (numpy's per-call cost dominates 48 joints)
-            pos, standing_rot = self._fk_floats(rotations, translations)
-        # from the standing (world-turned, metres) frame back into armature space
-        pos = quat.rotate(self._unturn, pos) / self._space_scale
-        rot = quat.multiply(self._unturn, standing_rot)
+        control_rot, control_loc = self._placement.evaluate(rotations, np.asarray(translations, dtype=float))
         n = len(self.rig.skeleton.names)
         out_rot = np.broadcast_to(self._held_rot, lead + (n, 4)).copy()
         out_loc = np.broadcast_to(self._held_loc, lead + (n, 3)).copy()
-        known = {bone: (pos[..., j, :], rot[..., j, :]) for j, bone in enumerate(self.skeleton.names)}
-        shared = self._shared_worlds(rotations, standing_rot, known)
-        if not lead:  # one frame: every bone's numbers as float tuples, converted in one go
-            pos_rows, rot_rows = pos.tolist(), rot.tolist()
-            known = {bone: (tuple(pos_rows[j]), tuple(rot_rows[j])) for j, bone in enumerate(self.skeleton.names)}
-            shared = {bone: (B.value(p), B.value(r)) for bone, (p, r) in shared.items()}
-        names, parents = self.rig.skeleton.names, self.rig.skeleton.parents
-        cache = {}
-
-        def world(name):
-            """Armature-space (position, rotation) of a bone this frame, placed on demand."""
-            result = cache.get(name)
-            if result is not None:
-                return result
-            if name in self._plan:
-                result = place(name, *self._plan[name])
-            elif name in known:
-                result = known[name]
-            elif name in self._models:
-                result = self._model_world(name, world, B, out_rot)
-            else:
-                raise RigifyError(f"'{name}' is needed to place the controls and nothing models it")
-            cache[name] = result
-            return result
-
-        def place(control, target, located, is_shared):
-            """Set a control's local channels so its DEF bone lands on `target`'s solved matrix."""
-            i = self._index[control]
-            parent = parents[i]
-            rest_rel_rot, rest_rel_pos = self._constant(B, "relation", i, lambda: self._rest_relation(i, parent))
-            if parent >= 0:
-                parent_pos, parent_rot = world(names[parent])
-                frame_rot = B.mul(parent_rot, rest_rel_rot)
-                head = B.add(parent_pos, B.rot(parent_rot, rest_rel_pos))
-            else:
-                parent_pos = parent_rot = None
-                frame_rot, head = rest_rel_rot, rest_rel_pos
-            if target is None:  # kept at rest on its parent
-                return head, frame_rot
-            t_pos, t_rot = (shared if is_shared else known)[target]
-            k = self._index[target]
-            offset_rot, offset_pos = self._constant(B, "offset", i, lambda: self._offset(i, k))
-            c_rot = B.mul(t_rot, offset_rot)
-            out_rot[..., i, :] = B.norm(B.mul(B.conj(frame_rot), c_rot))
-            if not located:  # no location: its head follows its parent
-                out_loc[..., i, :] = 0.0
-                return head, c_rot
-            c_pos = B.add(t_pos, B.rot(t_rot, offset_pos))
-            base = B.sub(c_pos, rest_rel_pos) if parent_pos is None else \
-                B.sub(B.rot(B.conj(parent_rot), B.sub(c_pos, parent_pos)), rest_rel_pos)
-            out_loc[..., i, :] = B.rot(B.conj(rest_rel_rot), base)
-            return c_pos, c_rot
-
-        for control in self._plan:
-            world(control)
-        for name in RESTING_CONTROLS:
-            out_rot[..., self._index[name], :] = quat.IDENTITY
+        rows = self._placement.channel_rows
+        out_rot[..., rows, :] = control_rot
+        out_loc[..., rows, :] = control_loc
         return out_rot, out_loc
-
-    def _fk_floats(self, rotations, translations):
-        """`Skeleton.fk` of one pose on float tuples: (positions (Js, 3), rotations (Js, 4))."""
-        sk = self.skeleton
-        if getattr(self, "_fk_rest", None) is None:
-            self._fk_rest = (sk.parents.tolist(), sk.rest_translations.tolist(), sk.rest_rotations.tolist())
-        parents, rest_t, rest_r = self._fk_rest
-        mul, rot = quat.multiply_tuple, quat.rotate_tuple
-        local_rotations = np.asarray(rotations, dtype=float).tolist()
-        local_translations = np.asarray(translations, dtype=float).tolist()
-        positions, rotations_out = [None] * len(parents), [None] * len(parents)
-        for j, p in enumerate(parents):
-            local_rot = quat.normalize_tuple(mul(rest_r[j], local_rotations[j]))
-            moved = rot(rest_r[j], local_translations[j])
-            local_pos = (rest_t[j][0] + moved[0], rest_t[j][1] + moved[1], rest_t[j][2] + moved[2])
-            if p < 0:
-                positions[j], rotations_out[j] = local_pos, local_rot
-            else:
-                offset = rot(rotations_out[p], local_pos)
-                positions[j] = (positions[p][0] + offset[0], positions[p][1] + offset[1], positions[p][2] + offset[2])
-                rotations_out[j] = mul(rotations_out[p], local_rot)
-        return np.array(positions), np.array(rotations_out)
-
-    def _constant(self, backend, kind, i, compute):
-        """A static (rotation, position) pair of bone i, cached in the backend's own form."""
-        table = self._constants.setdefault(backend.kind, {}).setdefault(kind, {})
-        cached = table.get(i)
-        if cached is None:
-            rotation, position = compute()
-            cached = table[i] = (backend.constant(rotation), backend.constant(position))
-        return cached
 
     def _offset(self, i, k):
         """(rotation, translation) of control i's rest in its DEF bone k's rest."""
-        cached = self._offsets.get(i)
-        if cached is None:
-            inverse = quat.conjugate(self._rest_rot[k])
-            cached = self._offsets[i] = (quat.multiply(inverse, self._rest_rot[i]),
-                                         quat.rotate(inverse, self._rest_pos[i] - self._rest_pos[k]))
-        return cached
-
-    def _shared_worlds(self, rotations, standing_rot, known):
-        """{bone: (position, rotation)} armature space, the twist shared (`role_skeleton`):
-        the roles with segments, and their segments placed down the chain."""
-        out = {target: known[target] for target in self._shared_targets if target in known}
-        if not self._shared_first:
-            return out
-        wanted = self.roles.wanted_rotations(rotations, roles=self._shared_first, world=standing_rot)
-        names = self.rig.skeleton.names
-        for bone in self._shared_first:  # a role with segments keeps only its swing
-            out[bone] = (known[bone][0], quat.multiply(self._unturn, wanted[bone]))
-        for first, chain in self._shared_chains:
-            for bone in chain:
-                i = self._index[bone]
-                parent = names[self.rig.skeleton.parents[i]]
-                p_pos, p_rot = out[parent]
-                _rel_rot, rel_pos = self._rest_relation(i, self.rig.skeleton.parents[i])
-                out[bone] = (p_pos + quat.rotate(p_rot, rel_pos), quat.multiply(self._unturn, wanted[bone]))
-        return out
+        inverse = quat.conjugate(self._rest_rot[k])
+        return quat.multiply(inverse, self._rest_rot[i]), quat.rotate(inverse, self._rest_pos[i] - self._rest_pos[k])
 
     def _rest_relation(self, i, parent):
         """(rotation, translation) of bone i's rest in its parent's rest (armature rest for a root)."""
-        cached = self._relations.get(i)
-        if cached is None:
-            cached = self._relations[i] = self._compute_rest_relation(i, parent)
-        return cached
-
-    def _compute_rest_relation(self, i, parent):
         if parent < 0:
             return self._rest_rot[i], self._rest_pos[i]
         inverse = quat.conjugate(self._rest_rot[parent])
         return (quat.multiply(inverse, self._rest_rot[i]),
                 quat.rotate(inverse, self._rest_pos[i] - self._rest_pos[parent]))
-
-    def _model_world(self, name, world, B, basis):
-        model = self._models[name]
-        if model.held is not None:
-            return self._constant(B, "held", self._index[name],
-                                  lambda: (quat.from_matrix(model.held[:3, :3]), model.held[:3, 3]))[::-1]
-        i = self._index[name]
-        parent = self.rig.skeleton.parents[i]
-        local_rot, local_pos = self._constant(B, "local", i, lambda: self._held_local(i, parent))
-        if parent < 0:
-            pos, rot = local_pos, local_rot
-        else:
-            parent_pos, parent_rot = world(self.rig.skeleton.names[parent])
-            pos = B.add(parent_pos, B.rot(parent_rot, local_pos))
-            rot = B.mul(parent_rot, local_rot)
-        for kind, target, weight in model.steps:
-            t_pos, t_rot = world(target)
-            if kind == "transforms":  # Blender blends by influence: positions linearly, rotations by slerp
-                pos = t_pos if weight >= 1.0 else B.lerp(pos, t_pos, weight)
-                rot = t_rot if weight >= 1.0 else B.slerp(rot, t_rot, weight)
-            elif kind == "rotation":
-                rot = t_rot if weight >= 1.0 else B.slerp(rot, t_rot, weight)
-            elif kind == "location":
-                pos = t_pos
-            elif kind == "local_rotation":  # its own basis rotation blended toward the target's
-                rest_rel_rot, _rest_rel_pos = self._constant(B, "relation", i, lambda: self._rest_relation(i, parent))
-                frame = B.mul(world(self.rig.skeleton.names[parent])[1], rest_rel_rot) if parent >= 0 \
-                    else rest_rel_rot
-                own = B.mul(B.conj(frame), rot)
-                rot = B.mul(frame, B.slerp(own, B.value(basis[..., self._index[target], :]), weight))
-            else:
-                rot = B.stretch(rot, B.sub(t_pos, pos), kind)
-        return pos, rot
 
     def _held_local(self, i, parent):
         """(rotation, position) of bone i in its parent's frame, with the basis it keeps."""
@@ -466,88 +318,297 @@ class RigifyControlRig(CaptureRig):
                 rest_rel_pos + quat.rotate(rest_rel_rot, self._held_loc[i]))
 
 
-class _Arrays:
-    """Quaternion and vector math on arrays with leading frame axes (a take, in one go)."""
+# -- the placement, compiled ---------------------------------------------------------------
 
-    kind = "arrays"
+def _levels_of(depth):
+    """{level: [keys]} of a {key: level} map, in level order."""
+    levels = {}
+    for key, level in depth.items():
+        levels.setdefault(level, []).append(key)
+    return [levels[d] for d in sorted(levels)]
 
-    def __init__(self, lead):
-        self.lead = lead
 
-    def constant(self, value):
-        return np.asarray(value, dtype=float)
+class _PlacementPlan:
+    """The control placement of one `RigifyControlRig`, compiled once (at construction) into
+    a flat list of vectorised steps over an array of bone worlds.
 
-    def value(self, value):
-        return value
+    Rows: the rig's bones (its solver order), then the shared-twist copies of the DEF bones
+    the spine tweaks take, then one identity row (the parent of a root). Per frame (or per
+    batch): forward kinematics of the role tree, level by level, into the role bones' rows;
+    the shared twist; then the controls' and the modelled bones' worlds, grouped by their
+    depth in the dependency graph so every group is one product (`_mul`, `_rotate`) over
+    all its bones; then every control's local channels in one pass. The same numbers as
+    placing each bone on its own, in the same order of products, so the signs of the
+    rotations are the same too."""
 
-    mul, conj, rot, norm = staticmethod(quat.multiply), staticmethod(quat.conjugate), staticmethod(quat.rotate), \
-        staticmethod(quat.normalize)
+    def __init__(self, capture):
+        rig_sk, sk = capture.rig.skeleton, capture.skeleton
+        names, parents = rig_sk.names, rig_sk.parents
+        index = capture._index
+        n = len(names)
+        shared_bones = sorted(set(capture._shared_first) | {b for _f, chain in capture._shared_chains for b in chain})
+        shared_row = {bone: n + k for k, bone in enumerate(shared_bones)}
+        self.identity_row = identity = n + len(shared_bones)
+        self.n_rows = identity + 1
+        rows_of_known = {bone: index[bone] for bone in sk.names}
+
+        # -- the role tree's forward kinematics, into the role bones' rows
+        self._role_rows = np.array([index[b] for b in sk.names])
+        self._rest_rot, self._rest_t = sk.rest_rotations, sk.rest_translations
+        self._inverse_scale = 1.0 / capture._space_scale
+        self._unturn = capture._unturn
+        self._fk_roots = np.flatnonzero(sk.parents < 0)
+        # pointer jumping: each round composes every joint onto the chain above it that far,
+        # so the tree's depth costs log2(depth) rounds, not one per level
+        self._fk_rounds = []
+        above = np.asarray(sk.parents, dtype=np.int64).copy()
+        while (above >= 0).any():
+            joints = np.flatnonzero(above >= 0)
+            self._fk_rounds.append((joints, above[joints]))
+            above = np.where(above >= 0, above[np.maximum(above, 0)], -1)
+            above[self._fk_roots] = -1
+
+        # -- the shared twist (the neck and its segment)
+        self._roles = capture.roles
+        self._shared_roles = tuple(sorted(capture._shared_first))
+        self._shared_sub = np.array([capture.roles.sub_index[b] for b in shared_bones], dtype=np.int64)
+        self._shared_out = np.array([shared_row[b] for b in shared_bones], dtype=np.int64)
+        first = [b for b in shared_bones if b in capture._shared_first]
+        self._shared_first_rows = np.array([shared_row[b] for b in first], dtype=np.int64)
+        self._shared_first_known = np.array([index[b] for b in first], dtype=np.int64)
+
+        # -- every bone the controls need, symbolically: its rotation as (row a) * constant,
+        # its position as row b's plus row b's rotation of a constant, then its constraints
+        defs = {}      # row -> (a, q constant, b, p constant, [(kind, target row, weight, extra)])
+        channels = []  # (control row, parent row, rest relation rotation, position, located)
+        level = {identity: 0}
+        level.update({row: 0 for row in rows_of_known.values()})
+
+        rigid = {}  # row -> (anchor row, rotation, position): its world is the anchor's times a constant
+        alias = {}  # row -> the row whose world it copies whole
+
+        def define(i, a, cq, b, cp, steps=(), deps=()):
+            """Row i's definition, folded onto the rows its sources are rigidly fixed to (a chain
+            of bones kept at their basis is one constant), or an alias of the row it copies."""
+            if len(steps) == 1 and steps[0][0] == "transforms_whole":
+                alias[i] = steps[0][1]
+                return steps[0][1]
+            if a is not None and a in rigid:
+                anchor, rq, _rp = rigid[a]
+                a, cq = anchor, quat.multiply(rq, cq)
+            if b in rigid:
+                anchor, rq, rp = rigid[b]
+                b, cp = anchor, rp + quat.rotate(rq, cp)
+            defs[i] = (a, None if cq is None else np.asarray(cq, dtype=float), b, np.asarray(cp, dtype=float),
+                       list(steps))
+            if not steps and a == b:
+                rigid[i] = (a, defs[i][1], defs[i][3])
+            level[i] = 1 + max(level[d] for d in (a, b, *deps) if d is not None)
+            return i
+
+        def target_row(target, is_shared):
+            if is_shared and target in shared_row:
+                return visit_shared(target)
+            return rows_of_known[target]
+
+        def visit_shared(bone):
+            row = shared_row[bone]
+            if row in level:
+                return row
+            if bone in capture._shared_first:
+                level[row] = 0  # its rotation and place are set with the shared twist
+                return row
+            parent = names[parents[index[bone]]]
+            parent_row = visit_shared(parent) if parent in shared_row else rows_of_known[parent]
+            _rel_rot, rel_pos = capture._rest_relation(index[bone], parents[index[bone]])
+            return define(row, None, None, parent_row, rel_pos)
+
+        def visit(name):
+            if name in rows_of_known and name not in capture._plan:
+                return rows_of_known[name]
+            if name not in index:
+                raise RigifyError(f"'{name}' is needed to place the controls and nothing models it")
+            i = index[name]
+            if i in alias:
+                return alias[i]
+            if i in level:
+                return i
+            parent = int(parents[i])
+            if name in capture._plan:
+                target, located, is_shared = capture._plan[name]
+                parent_row = visit(names[parent]) if parent >= 0 else identity
+                rr_rot, rr_pos = capture._rest_relation(i, parent)
+                if target is None:
+                    return define(i, parent_row, rr_rot, parent_row, rr_pos)
+                t_row = target_row(target, is_shared)
+                off_rot, off_pos = capture._offset(i, index[target])
+                channels.append((i, parent_row, rr_rot, rr_pos, located))
+                if located:
+                    return define(i, t_row, off_rot, t_row, off_pos)
+                return define(i, t_row, off_rot, parent_row, rr_pos)
+            if name not in capture._models:
+                raise RigifyError(f"'{name}' is needed to place the controls and nothing models it")
+            model = capture._models[name]
+            if model.held is not None:
+                return define(i, identity, quat.from_matrix(model.held[:3, :3]), identity, model.held[:3, 3])
+            parent_row = visit(names[parent]) if parent >= 0 else identity
+            local_rot, local_pos = capture._held_local(i, parent)
+            steps, deps = [], []
+            for kind, target, weight in model.steps:
+                t_row = visit(target)
+                deps.append(t_row)
+                extra = None
+                if kind == "local_rotation":
+                    rr_rot, _rr_pos = capture._rest_relation(i, parent)
+                    deps.append(parent_row)
+                    if target in capture._plan and capture._plan[target][0] is not None:
+                        t_parent = int(parents[index[target]])
+                        t_parent_row = visit(names[t_parent]) if t_parent >= 0 else identity
+                        deps.append(t_parent_row)
+                        t_rr_rot, _p = capture._rest_relation(index[target], t_parent)
+                        extra = (parent_row, rr_rot, t_parent_row, t_rr_rot, None)
+                    else:  # a bone the capture does not pose keeps its basis
+                        extra = (parent_row, rr_rot, None, None, capture._held_rot[index[target]])
+                elif kind in ("transforms", "rotation") and weight >= 1.0:
+                    kind += "_whole"
+                steps.append((kind, t_row, weight, extra))
+            return define(i, parent_row, local_rot, parent_row, local_pos, steps, deps)
+
+        for control in capture._plan:
+            visit(control)
+        # the steps, level by level: [(kind, rows, args)] in the order they run
+        self._steps = []
+        needed, stack = set(), [c[0] for c in channels] + [c[1] for c in channels]
+        while stack:  # only the rows something reads (a folded chain's middle bones are not)
+            row = stack.pop()
+            if row in needed or row not in defs:
+                continue
+            needed.add(row)
+            a, _cq, b, _cp, steps = defs[row]
+            stack += [r for r in (a, b) if r is not None]
+            for _kind, t_row, _w, extra in steps:
+                stack += [t_row] + ([] if extra is None else [r for r in (extra[0], extra[2]) if r is not None])
+        by_level = _levels_of({row: level[row] for row in needed})
+        for rows in by_level:
+            muls = [r for r in rows if defs[r][0] is not None]
+            if muls:
+                self._steps.append(("mul", np.array(muls), np.array([defs[r][0] for r in muls]),
+                                    np.array([defs[r][1] for r in muls], dtype=float)))
+            self._steps.append(("rotate", np.array(rows), np.array([defs[r][2] for r in rows]),
+                                np.array([defs[r][3] for r in rows], dtype=float)))
+            depth_steps = max(len(defs[r][4]) for r in rows)
+            for k in range(depth_steps):
+                kinds = {}
+                for r in rows:
+                    if len(defs[r][4]) > k:
+                        kind, t_row, weight, extra = defs[r][4][k]
+                        kinds.setdefault(kind, []).append((r, t_row, weight, extra))
+                for kind, members in kinds.items():
+                    self._steps.append((kind, np.array([m[0] for m in members]), np.array([m[1] for m in members]),
+                                        self._step_constants(kind, members)))
+        self.channel_rows = np.array([c[0] for c in channels] + [index[c] for c in RESTING_CONTROLS])
+        self._channel_parent = np.array([c[1] for c in channels])
+        self._channel_frame = np.array([c[2] for c in channels], dtype=float)
+        self._channel_unframe = self._channel_frame * _CONJUGATE
+        self._channel_rest_pos = np.array([c[3] for c in channels], dtype=float)
+        self._channel_located = np.flatnonzero([c[4] for c in channels])
+        self._n_resting = len(RESTING_CONTROLS)
 
     @staticmethod
-    def add(a, b):
-        return a + b
+    def _step_constants(kind, members):
+        weights = np.array([m[2] for m in members], dtype=float)
+        if kind != "local_rotation":
+            return weights
+        parents = np.array([m[3][0] for m in members], dtype=np.int64)
+        frames = np.array([m[3][1] for m in members], dtype=float)
+        driven = [k for k, m in enumerate(members) if m[3][2] is not None]
+        kept = [k for k, m in enumerate(members) if m[3][2] is None]
+        return (weights, parents, frames, np.array(driven, dtype=np.int64),
+                np.array([members[k][3][2] for k in driven], dtype=np.int64),
+                np.array([members[k][3][3] for k in driven], dtype=float).reshape(-1, 4),
+                np.array(kept, dtype=np.int64), np.array([members[k][3][4] for k in kept], dtype=float).reshape(-1, 4))
 
-    @staticmethod
-    def sub(a, b):
-        return a - b
+    def evaluate(self, rotations, translations):
+        """The controls' local channels ((..., C, 4), (..., C, 3), rows `channel_rows`) of
+        solved poses on the role tree ((..., Js, 4), (..., Js, 3))."""
+        lead = rotations.shape[:-2]
+        P = np.empty(lead + (self.n_rows, 3))
+        Q = np.empty(lead + (self.n_rows, 4))
+        P[..., self.identity_row, :] = 0.0
+        Q[..., self.identity_row, :] = quat.IDENTITY
+        # forward kinematics of the role tree, in armature space (the object's turn and scale undone)
+        local_rot = _mul(self._rest_rot, quat.normalize(rotations))
+        local_pos = (self._rest_t + _rotate(self._rest_rot, translations)) * self._inverse_scale
+        roots = self._fk_roots
+        unturn = np.broadcast_to(self._unturn, local_rot[..., roots, :].shape)
+        local_pos[..., roots, :] = _rotate(unturn, local_pos[..., roots, :])
+        local_rot[..., roots, :] = _mul(unturn, local_rot[..., roots, :])
+        for joints, above in self._fk_rounds:
+            above_rot = local_rot[..., above, :]
+            moved_pos = local_pos[..., above, :] + _rotate(above_rot, local_pos[..., joints, :])
+            local_rot[..., joints, :] = _mul(above_rot, local_rot[..., joints, :])
+            local_pos[..., joints, :] = moved_pos
+        P[..., self._role_rows, :] = local_pos
+        Q[..., self._role_rows, :] = local_rot
+        if len(self._shared_out):
+            # the twist shared the way Rigify's neck shares it (the first bone keeps its swing);
+            # `_wanted` turns with the world it is given, so armature space goes in and out
+            wanted = self._roles.shared_rotations(rotations, Q[..., self._role_rows, :], self._shared_roles)
+            Q[..., self._shared_out, :] = wanted[..., self._shared_sub, :]
+            P[..., self._shared_first_rows, :] = P[..., self._shared_first_known, :]
+        for kind, rows, sources, constants in self._steps:
+            if kind == "mul":
+                Q[..., rows, :] = _mul(Q[..., sources, :], constants)
+            elif kind == "rotate":
+                P[..., rows, :] = P[..., sources, :] + _rotate(Q[..., sources, :], constants)
+            elif kind == "transforms_whole":
+                P[..., rows, :] = P[..., sources, :]
+                Q[..., rows, :] = Q[..., sources, :]
+            elif kind == "rotation_whole":
+                Q[..., rows, :] = Q[..., sources, :]
+            elif kind == "location":
+                P[..., rows, :] = P[..., sources, :]
+            elif kind == "transforms":  # Blender blends by influence: positions linearly, rotations by slerp
+                P[..., rows, :] += constants[:, None] * (P[..., sources, :] - P[..., rows, :])
+                Q[..., rows, :] = _slerp(Q[..., rows, :], Q[..., sources, :], constants)
+            elif kind == "rotation":
+                Q[..., rows, :] = _slerp(Q[..., rows, :], Q[..., sources, :], constants)
+            elif kind == "local_rotation":  # its own basis rotation blended toward the target's
+                self._blend_local(P, Q, rows, sources, constants)
+            else:
+                Q[..., rows, :] = _stretched(Q[..., rows, :], P[..., sources, :] - P[..., rows, :], kind)
+        return self._channels(P, Q, lead)
 
-    @staticmethod
-    def lerp(a, b, w):
-        return a + w * (b - a)
+    def _blend_local(self, P, Q, rows, sources, constants):
+        weights, parents, frames, driven, driven_parents, driven_frames, kept, kept_basis = constants
+        frame = _mul(Q[..., parents, :], frames)
+        basis = np.empty(Q.shape[:-2] + (len(rows), 4))
+        if len(driven):
+            target_frame = _mul(Q[..., driven_parents, :], driven_frames)
+            basis[..., driven, :] = quat.normalize(_mul(target_frame * _CONJUGATE, Q[..., sources[driven], :]))
+        if len(kept):
+            basis[..., kept, :] = kept_basis
+        own = _mul(frame * _CONJUGATE, Q[..., rows, :])
+        Q[..., rows, :] = _mul(frame, _slerp(own, basis, weights))
 
-    @staticmethod
-    def slerp(a, b, w):
-        return quat.slerp(a, quat.hemisphere_align(b, a), w)
-
-    @staticmethod
-    def stretch(rot, direction, kind):
-        return _stretched(rot, direction, kind)
-
-
-class _Floats:
-    """The same math on float tuples: one live frame costs microseconds, not numpy's overhead."""
-
-    kind = "floats"
-
-    @staticmethod
-    def constant(value):
-        return tuple(float(v) for v in np.asarray(value, dtype=float).ravel())
-
-    value = constant
-    mul, conj, rot, norm = staticmethod(quat.multiply_tuple), staticmethod(quat.conjugate_tuple), \
-        staticmethod(quat.rotate_tuple), staticmethod(quat.normalize_tuple)
-
-    @staticmethod
-    def add(a, b):
-        return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-    @staticmethod
-    def sub(a, b):
-        return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
-
-    @staticmethod
-    def lerp(a, b, w):
-        return (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2]))
-
-    @staticmethod
-    def slerp(a, b, w):
-        d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-        if d < 0.0:
-            b, d = (-b[0], -b[1], -b[2], -b[3]), -d
-        if d > 1.0 - 1e-12:
-            wa, wb = 1.0 - w, w
-        else:
-            theta = math.acos(min(1.0, d))
-            s = math.sin(theta)
-            wa, wb = math.sin((1.0 - w) * theta) / s, math.sin(w * theta) / s
-        return quat.normalize_tuple(tuple(wa * x + wb * y for x, y in zip(a, b)))
-
-    @staticmethod
-    def stretch(rot, direction, kind):
-        return tuple(_stretched(np.asarray(rot), np.asarray(direction), kind).tolist())
+    def _channels(self, P, Q, lead):
+        parent_rot = Q[..., self._channel_parent, :]
+        rows = self.channel_rows[:len(self.channel_rows) - self._n_resting]
+        frame = _mul(parent_rot, self._channel_frame)
+        rot = np.empty(lead + (len(self.channel_rows), 4))
+        loc = np.zeros(lead + (len(self.channel_rows), 3))
+        count = len(rows)
+        rot[..., :count, :] = quat.normalize(_mul(frame * _CONJUGATE, Q[..., rows, :]))
+        rot[..., count:, :] = quat.IDENTITY
+        located = self._channel_located  # the others' heads follow their parents: location 0
+        base = _rotate(parent_rot[..., located, :] * _CONJUGATE,
+                       P[..., rows[located], :] - P[..., self._channel_parent[located], :]) \
+            - self._channel_rest_pos[located]
+        loc[..., located, :] = _rotate(self._channel_unframe[located], base)
+        return rot, loc
 
 
-_FLOATS = _Floats()
+_Y = np.array([0.0, 1.0, 0.0])
 
 
 def _stretched(rot, direction, kind):
@@ -555,7 +616,7 @@ def _stretched(rot, direction, kind):
     the X or Z axis kept in its plane (PLANE_X / PLANE_Z) or the least swing (SWING_Y)."""
     y = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
     if kind == "stretch_SWING_Y":
-        return quat.multiply(quat.between_vectors(quat.rotate(rot, np.array([0.0, 1.0, 0.0])), y), rot)
+        return _mul(_between_vectors(_rotate(rot, _Y), y), rot)
     if kind == "stretch_PLANE_X":
         z = np.cross(quat.rotate(rot, np.array([1.0, 0.0, 0.0])), y)
         z /= np.linalg.norm(z, axis=-1, keepdims=True)

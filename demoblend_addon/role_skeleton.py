@@ -41,6 +41,73 @@ LEG_ROLE_CHAIN = LEG_CHAIN + ("toe",)
 PROXIMAL_TWIST = ("upper_arm", "thigh", "neck")
 
 
+# Quaternion math for the per-frame way back, each a few numpy calls on a whole group of
+# bones (the `solver.quat` functions cost tens of numpy calls each, which one live frame on
+# a few bones pays in full): a * b = sum_ij a_i b_j H[4i+j] and R(q) = sum_ij q_i q_j S[4i+j]
+# (homogeneous, equal to `quat.to_matrix` for unit q). Same values as `solver.quat` to
+# rounding, the same signs.
+
+def _product_tables():
+    basis = np.eye(4)
+    hamilton = np.array([quat.multiply(basis[i], basis[j]) for i in range(4) for j in range(4)])
+    rotation = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    for (a, b), row, col, sign in [((w, w), 0, 0, 1), ((x, x), 0, 0, 1), ((y, y), 0, 0, -1), ((z, z), 0, 0, -1),
+                                   ((w, w), 1, 1, 1), ((x, x), 1, 1, -1), ((y, y), 1, 1, 1), ((z, z), 1, 1, -1),
+                                   ((w, w), 2, 2, 1), ((x, x), 2, 2, -1), ((y, y), 2, 2, -1), ((z, z), 2, 2, 1),
+                                   ((x, y), 0, 1, 2), ((w, z), 0, 1, -2), ((x, z), 0, 2, 2), ((w, y), 0, 2, 2),
+                                   ((x, y), 1, 0, 2), ((w, z), 1, 0, 2), ((y, z), 1, 2, 2), ((w, x), 1, 2, -2),
+                                   ((x, z), 2, 0, 2), ((w, y), 2, 0, -2), ((y, z), 2, 1, 2), ((w, x), 2, 1, 2)]:
+        rotation[a, b, row, col] += sign
+    return hamilton, rotation.reshape(16, 9)
+
+
+_HAMILTON, _ROTATION = _product_tables()
+#: times a quaternion: its conjugate
+CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def mul(a, b):
+    """Hamilton products a * b of (..., k, 4) arrays (either may be a (k, 4) constant)."""
+    outer = a[..., :, None] * b[..., None, :]
+    return outer.reshape(outer.shape[:-2] + (16,)) @ _HAMILTON
+
+
+def rotate(q, v):
+    """Vectors v (..., k, 3) (or one (3,)) rotated by unit quaternions q (..., k, 4)."""
+    outer = q[..., :, None] * q[..., None, :]
+    matrices = (outer.reshape(outer.shape[:-2] + (16,)) @ _ROTATION).reshape(outer.shape[:-2] + (3, 3))
+    return (matrices @ v[..., None])[..., 0]
+
+
+def between_vectors(a, b):
+    """`quat.between_vectors(a, b)` in fewer numpy calls (opposite vectors go to it)."""
+    a = a / np.sqrt(np.sum(a * a, axis=-1, keepdims=True))
+    b = b / np.sqrt(np.sum(b * b, axis=-1, keepdims=True))
+    d = np.sum(a * b, axis=-1, keepdims=True)
+    if (d < -1.0 + 1e-12).any():
+        return quat.between_vectors(a, b)
+    a0, a1, a2 = a[..., 0:1], a[..., 1:2], a[..., 2:3]
+    b0, b1, b2 = b[..., 0:1], b[..., 1:2], b[..., 2:3]
+    q = np.concatenate((1.0 + d, a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+    return q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+
+
+def slerp(a, b, t):
+    """`quat.slerp(a, quat.hemisphere_align(b, a), t)` in fewer numpy calls (t: scalar or (k,))."""
+    t = np.asarray(t, dtype=float)[..., None]
+    d = np.sum(a * b, axis=-1, keepdims=True)
+    b = np.where(d < 0.0, -b, b)
+    theta = np.arccos(np.minimum(np.abs(d), 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-9
+    safe = np.where(near, 1.0, sin_theta)
+    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    wb = np.where(near, t, np.sin(t * theta) / safe)
+    q = wa * a + wb * b
+    return q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+
+
 def role_parents(bone_map):
     """{role bone: the role bone it hangs from (None for the root)} of a bone map.
 
@@ -150,6 +217,7 @@ class RoleSkeleton:
         sub_position = {n: k for k, n in enumerate(sub)}
         self._sub_rig = np.array([index[n] for n in sub], dtype=np.int64)
         self._sub_index = sub_position
+        self._firsts = {}  # roles -> their sub indices (`shared_rotations`)
         sub_parent = np.array([-1 if real_parent[n] is None else sub_position[real_parent[n]] for n in sub])
         for k, p in enumerate(sub_parent):
             if p >= k:
@@ -335,6 +403,21 @@ class RoleSkeleton:
         names = [self.rig_names[k] for k in self._sub_rig]
         return {names[k]: wanted[..., k, :] for k in range(len(names)) if np.isfinite(wanted[(0,) * (wanted.ndim - 2) + (k, 0)])}
 
+    def shared_rotations(self, rotations, world, roles):
+        """`wanted_rotations` of every bone the way back computes, as one array (..., sub, 4)
+        (NaN where a bone keeps its basis; `sub_index` gives the rows): the live path's form,
+        with no dictionary per frame. `world`: the pose's FK rotations on `skeleton`, in any
+        frame turned from the solver's (the result turns with it)."""
+        firsts = self._firsts.get(roles)
+        if firsts is None:
+            firsts = self._firsts[roles] = {self._sub_index[b] for b in roles}
+        return self._wanted(np.asarray(rotations, dtype=float), world, firsts)
+
+    @property
+    def sub_index(self):
+        """{bone: its row in `shared_rotations`}."""
+        return self._sub_index
+
     def _share_twist(self, wanted, want_rot, rotations, first, j_first, j_next, axis, proximal, swing_only,
                      shares):
         """Segments and helpers take the limb's twist by where they sit along it: the blend
@@ -345,17 +428,20 @@ class RoleSkeleton:
         keeps only its swing (module docstring)."""
         role_world = want_rot[..., j_first, :]
         if proximal:
-            top = quat.multiply(role_world, quat.conjugate(_twist(rotations[..., j_first, :], axis)))
+            top = mul(role_world, _twist(rotations[..., j_first, :], axis) * CONJUGATE)
         else:
             top = role_world
         if swing_only:
             wanted[..., first, :] = top
-        limb = quat.rotate(top, axis)  # the limb's direction (the twist does not move it)
-        next_world = quat.hemisphere_align(want_rot[..., j_next, :], top)
-        for bone, share, rest_offset in shares:  # rest_offset: the bone's rest in the role's rest
-            blend = quat.slerp(top, next_world, share)
-            aimed = quat.multiply(quat.between_vectors(quat.rotate(blend, axis), limb), blend)
-            wanted[..., bone, :] = quat.multiply(aimed, rest_offset)
+        limb = rotate(top, axis)  # the limb's direction (the twist does not move it)
+        next_world = want_rot[..., j_next, :]
+        bones = [bone for bone, _share, _offset in shares]
+        shares_along = np.array([share for _bone, share, _offset in shares])
+        rest_offsets = np.array([offset for _bone, _share, offset in shares])  # each bone's rest in the role's rest
+        tops = np.broadcast_to(top[..., None, :], top.shape[:-1] + (len(bones), 4))
+        blend = slerp(tops, np.broadcast_to(next_world[..., None, :], tops.shape), shares_along)
+        turn = between_vectors(rotate(blend, axis), np.broadcast_to(limb[..., None, :], blend.shape[:-1] + (3,)))
+        wanted[..., bones, :] = mul(mul(turn, blend), rest_offsets)
 
     def _rest_world(self, sub_index):
         """Armature-space rest rotation of a sub bone."""
@@ -404,6 +490,5 @@ def _twist(q, axis):
     """The twist of quaternions q (..., 4) about a unit axis (3,) (swing-twist split)."""
     along = q[..., 1:] @ axis
     t = np.concatenate((q[..., :1], along[..., None] * axis), axis=-1)
-    norm = np.linalg.norm(t, axis=-1, keepdims=True)
-    identity = np.broadcast_to(quat.IDENTITY, t.shape)
-    return np.where(norm > 1e-9, t / np.where(norm > 1e-9, norm, 1.0), identity)
+    norm = np.sqrt(np.sum(t * t, axis=-1, keepdims=True))
+    return np.where(norm > 1e-9, t / np.where(norm > 1e-9, norm, 1.0), quat.IDENTITY)

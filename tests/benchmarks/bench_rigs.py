@@ -7,7 +7,10 @@ through its DEF bones, over the shipped pointing take's tracker frames:
 * `mapping_ms_median_rigify_generated`: the live path per frame -- map the newest samples
   of the 4 trackers + the right glove (`mapping_adapter.Mapping.map_live`) and pose the
   rig's controls (`rigify_controls.RigifyControlRig.write_pose`, one bulk write), no
-  depsgraph evaluation (bar: 1 ms);
+  depsgraph evaluation (bar: 1 ms); split into `rigify_solver_mapping_ms_median` (the
+  mappers) and `rigify_control_write_ms_median` (placing the controls and writing them), and
+  `mapping_cpu_ms_median_rigify_generated`, the same path in this thread's CPU time (the
+  machine may be shared: CPU time leaves other processes' load out);
 * `rigify_depsgraph_ms_median`: Blender's evaluation of the rig's constraints after each
   write (`view_layer.update()`), reported apart: it is Blender's cost, not ours;
 * `hand_error_mm_max_rigify_generated`: the evaluated DEF hands (through the depsgraph) against
@@ -67,13 +70,19 @@ def bench_rigify(m, bpy):
     target = m.rig_targets.capture_rig(rig, m.capture.armature_bone_map(rig))
     target.begin(rig)
     ordered = _tracker_frames(m, take)
-    times = []
+    times, solver_times, write_times, cpu_times = [], [], [], []
     for poses, curls in ordered[:2000]:
+        cpu_start = time.thread_time()
         start = time.perf_counter()
         pose = mapping.map_live(poses, {}, {"glove.R": curls})
+        mapped = time.perf_counter()
         target.write_pose(rig, pose.rotations, pose.translations)
-        times.append((time.perf_counter() - start) * 1e3)
-    times = times[100:]  # warm-up
+        end = time.perf_counter()
+        cpu_times.append((time.thread_time() - cpu_start) * 1e3)
+        times.append((end - start) * 1e3)
+        solver_times.append((mapped - start) * 1e3)
+        write_times.append((end - mapped) * 1e3)
+    times, solver_times, write_times, cpu_times = (t[100:] for t in (times, solver_times, write_times, cpu_times))
     depsgraph, errors = [], []
     view_layer = bpy.context.view_layer
     hands = [target.skeleton.index(target.bone_map[f"hand.{s}"]) for s in "LR"]
@@ -91,6 +100,9 @@ def bench_rigify(m, bpy):
     return {
         "mapping_ms_median_rigify_generated": statistics.median(times),
         "mapping_frames_rigify_generated": len(times),
+        "mapping_cpu_ms_median_rigify_generated": statistics.median(cpu_times),
+        "rigify_solver_mapping_ms_median": statistics.median(solver_times),
+        "rigify_control_write_ms_median": statistics.median(write_times),
         "rigify_depsgraph_ms_median": statistics.median(depsgraph),
         "hand_error_mm_max_rigify_generated": max(errors),
         "rigify_bones": len(rig.data.bones),
@@ -114,6 +126,11 @@ def main():
     rows = [
         ("generated Rigify rig: live mapping + control pose write (median)",
          f"{results['mapping_ms_median_rigify_generated']:.3f} ms", "<= 1 ms"),
+        ("  the same, this thread's CPU time (median)", f"{results['mapping_cpu_ms_median_rigify_generated']:.3f} ms",
+         ""),
+        ("  of which the solver's mapping (median)", f"{results['rigify_solver_mapping_ms_median']:.3f} ms", ""),
+        ("  of which placing and writing the controls (median)",
+         f"{results['rigify_control_write_ms_median']:.3f} ms", ""),
         ("  Blender's depsgraph evaluation of its constraints (median)",
          f"{results['rigify_depsgraph_ms_median']:.2f} ms", "(Blender)"),
         ("  evaluated DEF hands vs the solver (max)", f"{results['hand_error_mm_max_rigify_generated']:.4f} mm",
