@@ -398,9 +398,9 @@ class VRPNSource(ThreadedSource):
             self._not_served_reported = True
             problem = TrackerNotServed(self.tracker, sorted(self.decoder.senders.values())[:32],
                                        now - self._connected_at)
+            self._set_state(self.state, str(problem))  # before the failure is visible: one consistent view
             if self._note_failure("not_served", problem, retrying=True):
                 log.warning("%s: %s", self.name, problem)
-            self._set_state(self.state, str(problem))
 
     def _take_framing_errors(self) -> int:
         count, self._parser.malformed = self._parser.malformed, 0

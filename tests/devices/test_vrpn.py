@@ -486,7 +486,8 @@ def test_a_tracker_name_the_server_never_serves_is_reported_with_the_names_it_de
     src = VRPNSource(f"Tracker9@127.0.0.1:{vrpn_server.port}")
     src.not_served_after_s = 0.3
     with src:
-        assert wait_until(lambda: src.last_error is not None)
+        # the failure, and the source gone STALE (no data in three periods: its own clock)
+        assert wait_until(lambda: src.last_error is not None and src.state == SourceState.STALE)
         (failure,) = src.pop_failures()
         assert failure.phase == "not_served" and failure.exception == "TrackerNotServed"
         assert "'Tracker9'" in failure.reason and "'Tracker0'" in failure.reason and "'VRPN Control'" in failure.reason
