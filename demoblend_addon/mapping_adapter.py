@@ -18,6 +18,7 @@ from ..solver import quat
 from ..solver.body import GLOVE_CHANNELS, SIDES, TRACKED_PARTS, TRACKER_SUIT, VEST_PARTS, VEST_SUIT
 from ..solver.calibration import Calibration, arms_to_tpose
 from ..solver.errors import SolverError
+from ..solver.mapped_pose import calibration_mismatch as bone_fit_problem
 from ..solver.mapping import TrackerMapper
 from ..solver.vest import VestCalibration, VestMapper
 from . import rig_profiles
@@ -124,13 +125,8 @@ def calibration_mismatch(calibration, bone_map):
     """
     rig_bones = {"spine": bone_map.get("root") or None, "head": bone_map.get("head") or None}
     rig_bones.update({part: bone_map.get(part) or None for part in ("hand.L", "hand.R") + tuple(VEST_PARTS[2:])})
-    parts = calibration.bones if isinstance(calibration, VestCalibration) else {p: None for p in TRACKED_PARTS}
-    for part in parts:
-        made_for, here = calibration.bones.get(part), rig_bones.get(part)
-        if made_for != here:
-            return (f"the calibration was made for bone '{made_for}' as '{part}', this rig maps '{here}': "
-                    "calibrate again for this rig")
-    return None
+    parts = calibration.bones if isinstance(calibration, VestCalibration) else TRACKED_PARTS
+    return bone_fit_problem(calibration.bones, rig_bones, parts)
 
 
 def detect_kind(channels):

@@ -97,6 +97,18 @@ class MappedPose:
 NAN3 = np.full(3, np.nan)
 
 
+def calibration_mismatch(made_for, rig_bones, parts):
+    """Why a calibration measured with `made_for` ({part: bone}) does not fit a rig mapping
+    `rig_bones` ({part: bone}), looking at `parts`; None when it fits. The one fit rule of
+    both mappers and the add-on's adapter."""
+    for part in parts:
+        calibrated, here = made_for.get(part), rig_bones.get(part)
+        if calibrated != here:
+            return (f"the calibration was made for bone '{calibrated}' as '{part}', this rig maps '{here}': "
+                    "calibrate again for this rig")
+    return None
+
+
 def align_to_previous(pose, previous):
     """Flip each bone's quaternion to the hemisphere of the previous frame's (in place)."""
     if previous is not None:

@@ -133,7 +133,9 @@ from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, 
 from .shoulders import (
     TrunkLean, clavicles_from_bone_map, lean_trunk, lean_trunk_single, place_clavicles, place_clavicles_single,
 )
-from .mapped_pose import MappedPose, NAN3, align_to_previous, check_bone_map, continuous, forward_fill
+from .mapped_pose import (
+    MappedPose, NAN3, align_to_previous, calibration_mismatch, check_bone_map, continuous, forward_fill,
+)
 from .spine import SpineChain, distribute_spine
 from .tpose_checks import check_tpose, refused, straighten_tpose
 
@@ -277,11 +279,9 @@ class TrackerMapper:
             value = Calibration.from_dict(value)
         if not isinstance(value, Calibration):
             raise SolverError("a TrackerMapper calibration must be a Calibration (or its to_dict())")
-        for part, bone in self.bones.items():
-            if value.bones.get(part) != bone:
-                raise SolverError(
-                    f"the calibration was made for bone '{value.bones.get(part)}' as '{part}', "
-                    f"this rig maps '{bone}': calibrate again for this rig")
+        problem = calibration_mismatch(value.bones, self.bones, self.bones)
+        if problem:
+            raise SolverError(problem)
         self._calibration = value
 
     def reset(self):

@@ -23,7 +23,9 @@ from .calibration import yaw_between
 from .errors import SolverError
 from .fingers import curl_fingers, curl_fingers_batch, hand_finger_chains
 from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, solve_legs, solve_legs_single
-from .mapped_pose import MappedPose, NAN3, align_to_previous, check_bone_map, continuous, forward_fill
+from .mapped_pose import (
+    MappedPose, NAN3, align_to_previous, calibration_mismatch, check_bone_map, continuous, forward_fill,
+)
 from .spine import SpineChain, distribute_spine
 
 
@@ -225,10 +227,9 @@ class VestMapper:
             value = VestCalibration.from_dict(value)
         if not isinstance(value, VestCalibration):
             raise SolverError("a VestMapper calibration must be a VestCalibration (or its to_dict())")
-        for part, bone in value.bones.items():
-            if self.bones.get(part) != bone:
-                raise SolverError(f"the vest calibration drives '{bone}' from '{part}', this rig maps "
-                                  f"'{self.bones.get(part)}': calibrate again for this rig")
+        problem = calibration_mismatch(value.bones, self.bones, value.bones)
+        if problem:
+            raise SolverError(problem)
         self._calibration = value
 
     def reset(self):
