@@ -319,11 +319,14 @@ class RoleSkeleton:
         translations = np.asarray(translations, dtype=float)
         lead = rotations.shape[:-2]
         n_rig = len(self.rig_names)
-        out_rot = np.broadcast_to(self.held[0], lead + (n_rig, 4)).copy()
-        out_loc = np.broadcast_to(self.held[1], lead + (n_rig, 3)).copy()
+        if lead:
+            out_rot = np.broadcast_to(self.held[0], lead + (n_rig, 4)).copy()
+            out_loc = np.broadcast_to(self.held[1], lead + (n_rig, 3)).copy()
+        else:  # one live frame
+            out_rot, out_loc = self.held[0].copy(), self.held[1].copy()
         if self.pass_through:
             out_rot[..., self._role_rig, :] = rotations
-            out_loc[..., self._role_rig, :] = translations / self.space_scale
+            out_loc[..., self._role_rig, :] = translations if self.space_scale == 1.0 else translations / self.space_scale
             return out_rot, out_loc
         want_pos, want_rot = self.skeleton.fk(rotations, translations)
         wanted = self._wanted(rotations, want_rot)

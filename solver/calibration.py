@@ -186,11 +186,8 @@ def local_channels(skeleton, joint, world_position, world_rotation, parent_posit
         raise SolverError(f"'{skeleton.names[j]}' has a parent: give its current position and rotation")
     if world_position.shape == (3,) and world_rotation.shape == (4,) and not has_parent:
         # one root transform per live frame: float math, numpy would cost ten times more
-        inv_rest = quat.conjugate_tuple(rest_r.tolist())
-        p = world_position.tolist()
-        t = rest_t.tolist()
-        location = quat.rotate_tuple(inv_rest, (p[0] - t[0], p[1] - t[1], p[2] - t[2]))
-        rotation = quat.normalize_tuple(quat.multiply_tuple(inv_rest, quat.normalize_tuple(world_rotation.tolist())))
+        location, rotation = root_channels_floats(quat.conjugate_tuple(rest_r.tolist()), rest_t.tolist(),
+                                                  world_position.tolist(), world_rotation.tolist())
         return np.array(location), np.array(rotation)
     world_rotation = quat.normalize(world_rotation)
     if has_parent:
@@ -200,6 +197,15 @@ def local_channels(skeleton, joint, world_position, world_rotation, parent_posit
     inv_rest = quat.conjugate(rest_r)
     location = quat.rotate(inv_rest, world_position - rest_t)
     rotation = quat.normalize(quat.multiply(inv_rest, world_rotation))
+    return location, rotation
+
+
+def root_channels_floats(inverse_rest_rotation, rest_translation, world_position, world_rotation):
+    """`local_channels` of a root joint on float tuples: (location, rotation_quaternion) from
+    its armature-space position and rotation, given its rest offset and inverse rest rotation."""
+    t, p = rest_translation, world_position
+    location = quat.rotate_tuple(inverse_rest_rotation, (p[0] - t[0], p[1] - t[1], p[2] - t[2]))
+    rotation = quat.normalize_tuple(quat.multiply_tuple(inverse_rest_rotation, quat.normalize_tuple(world_rotation)))
     return location, rotation
 
 
@@ -682,64 +688,77 @@ def _between_tuple(a, b):
 
 def _map_frame_single(calibration, samples):
     """map_frame for one frame on float tuples (the live path): the same math."""
+    root_position, root_rotation, rotations, positions, rig_p = map_frame_floats(calibration, samples)
+    return MappedFrame(np.array(root_position), np.array(root_rotation),
+                       {part: np.array(q) for part, q in rotations.items()},
+                       {part: np.array(p) for part, p in positions.items()}, np.array(rig_p))
+
+
+def map_frame_floats(calibration, samples):
+    """`map_frame` of one frame of checked float samples {part: ((3,), (4,)) tuples} (the live
+    mapper's held samples), all on float tuples: (root_position, root_rotation, rotations
+    {part: bone world rotation}, positions {part: bone head target}, shoulder_point)."""
     t = calibration._arrays["tuples"]
     mul, rot, norm = quat.multiply_tuple, quat.rotate_tuple, quat.normalize_tuple
-    align_q, align_t = t["alignment_rotation"], t["alignment_translation"]
+    align_q, (ax, ay, az) = t["alignment_rotation"], t["alignment_translation"]
     aligned = {}
     for part, (position, rotation) in samples.items():
-        p = rot(align_q, position)
-        aligned[part] = ((p[0] + align_t[0], p[1] + align_t[1], p[2] + align_t[2]),
-                         mul(align_q, norm(rotation)))
-    up = t["up"]
+        px, py, pz = rot(align_q, position)
+        qw, qx, qy, qz = rotation
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        aligned[part] = ((px + ax, py + ay, pz + az), mul(align_q, (qw / n, qx / n, qy / n, qz / n)))
+    up0, up1, up2 = t["up"]
     offsets = t["offsets"]
     spine_pos, spine_rot = aligned["spine"]
     spine_bone = norm(mul(spine_rot, offsets["spine"]))
     rest_root = t["rig_root_rotation"]
-    turn = quat.twist_tuple(mul(spine_bone, quat.conjugate_tuple(rest_root)), up)
+    turn = quat.twist_tuple(mul(spine_bone, quat.conjugate_tuple(rest_root)), t["up"])
     root_rotation = mul(turn, rest_root) if calibration.heading_only else spine_bone
-    o = rot(spine_rot, t["spine_point_offset"])
-    body = (spine_pos[0] + o[0], spine_pos[1] + o[1], spine_pos[2] + o[2])
+    b0, b1, b2 = quat.transform_point_tuple(spine_pos, spine_rot, t["spine_point_offset"])
     k = calibration.root_scale
     rr, pr = t["rig_root_position"], t["performer_root_point"]
-    root_position = tuple(rr[i] + k * (body[i] - pr[i]) for i in range(3))
+    root_position = (rr[0] + k * (b0 - pr[0]), rr[1] + k * (b1 - pr[1]), rr[2] + k * (b2 - pr[2]))
     h = calibration.performer_shoulder_height
     lean = (1.0, 0.0, 0.0, 0.0)
     head_pos = None
     if "head" in aligned:
         head_pos, head_rot = aligned["head"]
         if "head" in t["tracker_point_offsets"]:
-            o = rot(head_rot, t["tracker_point_offsets"]["head"])
-            head_pos = (head_pos[0] + o[0], head_pos[1] + o[1], head_pos[2] + o[2])
+            head_pos = quat.transform_point_tuple(head_pos, head_rot, t["tracker_point_offsets"]["head"])
     if "trunk_axis" in t and head_pos is not None:
-        now = (head_pos[0] - body[0], head_pos[1] - body[1], head_pos[2] - body[2])
+        now = (head_pos[0] - b0, head_pos[1] - b1, head_pos[2] - b2)
         if now[0] * now[0] + now[1] * now[1] + now[2] * now[2] > 1e-6:
             lean = _between_tuple(rot(turn, t["trunk_axis"]), now)
-    o = rot(lean, (up[0] * h, up[1] * h, up[2] * h))
-    leaning = tuple(o[i] - up[i] * h for i in range(3))
+    h0, h1, h2 = up0 * h, up1 * h, up2 * h
+    o = rot(lean, (h0, h1, h2))
+    l0, l1, l2 = o[0] - h0, o[1] - h1, o[2] - h2
     if "head_shoulder_offset" in t and head_pos is not None:
         o = rot(head_rot, t["head_shoulder_offset"])
         w = HEAD_CARRIED_SHARE
-        leaning = tuple((1.0 - w) * leaning[i] + w * (head_pos[i] + o[i] - body[i] - up[i] * h) for i in range(3))
-    performer_p = tuple(body[i] + up[i] * h + leaning[i] for i in range(3))
+        v = 1.0 - w
+        l0 = v * l0 + w * (head_pos[0] + o[0] - b0 - h0)
+        l1 = v * l1 + w * (head_pos[1] + o[1] - b1 - h1)
+        l2 = v * l2 + w * (head_pos[2] + o[2] - b2 - h2)
+    p0, p1, p2 = b0 + h0 + l0, b1 + h1 + l1, b2 + h2 + l2
     o = t["rig_shoulder_offset"]
-    rig_p = tuple(root_position[i] + o[i] + k * leaning[i] for i in range(3))
+    rig_p = (root_position[0] + o[0] + k * l0, root_position[1] + o[1] + k * l1, root_position[2] + o[2] + k * l2)
     positions = {}
     rotations = {}
     tracker_offsets, rig_offsets = t["tracker_point_offsets"], t["rig_point_offsets"]
+    scale_factors = calibration.scale_factors
     for part, (position, rotation) in aligned.items():
         bone_rotation = None
         if part in offsets:
-            bone_rotation = norm(mul(rotation, offsets[part]))
-            rotations[part] = np.array(bone_rotation)
-        s = calibration.scale_factors.get(part)
+            bone_rotation = rotations[part] = norm(mul(rotation, offsets[part]))
+        s = scale_factors.get(part)
         if s is not None:
             if part in tracker_offsets:
-                o = rot(rotation, tracker_offsets[part])
-                position = (position[0] + o[0], position[1] + o[1], position[2] + o[2])
-            point = [rig_p[i] + s * (position[i] - performer_p[i]) for i in range(3)]
+                position = quat.transform_point_tuple(position, rotation, tracker_offsets[part])
+            point = (rig_p[0] + s * (position[0] - p0), rig_p[1] + s * (position[1] - p1),
+                     rig_p[2] + s * (position[2] - p2))
             if part in rig_offsets and bone_rotation is not None:
                 o = rot(bone_rotation, rig_offsets[part])
-                point = [point[i] - o[i] for i in range(3)]
-            positions[part] = np.array(point)
-    rotations["spine"] = np.array(root_rotation)
-    return MappedFrame(np.array(root_position), np.array(root_rotation), rotations, positions, np.array(rig_p))
+                point = (point[0] - o[0], point[1] - o[1], point[2] - o[2])
+            positions[part] = point
+    rotations["spine"] = root_rotation
+    return root_position, root_rotation, rotations, positions, rig_p

@@ -177,15 +177,38 @@ def curl_fingers(pose, chains_by_side, held_curls, fingers=None):
     """One frame: take this frame's glove samples into `held_curls` ({side: 5 floats},
     updated in place) and write every held hand's phalanges into `pose` (J, 4), in place.
     `fingers`: {glove channel: 5 curls} or None."""
+    hold_curls(chains_by_side, held_curls, fingers)
+    for side, curls in held_curls.items():
+        chains = chains_by_side.get(side)
+        if chains is not None:
+            pose[chains.index] = curl_rows(chains, curls)
+
+
+def hold_curls(chains_by_side, held_curls, fingers):
+    """Take this frame's glove samples ({glove channel: 5 curls} or None) into `held_curls`
+    ({side: 5 floats}, in place); a bad sample raises and is not held."""
     if fingers:
         for side in chains_by_side:
             values = fingers.get(GLOVE_CHANNELS[side])
             if values is not None:
                 held_curls[side] = check_curls(GLOVE_CHANNELS[side], values)
+
+
+def curl_fingers_floats(rows, chains_by_side, held_curls, fingers, written):
+    """`curl_fingers` on a list of rotation tuples (a `skeleton.FloatPose`'s rotations), in
+    place. `written`: {side: (curls, phalanx rotations)} of the curls last turned into
+    rotations, updated: a glove slower than the trackers repeats its curls frame after
+    frame, and those rotations are reused."""
+    hold_curls(chains_by_side, held_curls, fingers)
     for side, curls in held_curls.items():
         chains = chains_by_side.get(side)
-        if chains is not None:
-            pose[chains.index] = curl_rows(chains, curls)
+        if chains is None:
+            continue
+        last = written.get(side)
+        if last is None or last[0] != curls:
+            last = written[side] = (curls, curl_rows(chains, curls))
+        for j, q in zip(chains.joints, last[1]):
+            rows[j] = q
 
 
 def curl_fingers_batch(pose, chains_by_side, held_curls, fingers_arrays, n):

@@ -427,14 +427,14 @@ class ArmChain:
         tup = lambda v: tuple(float(x) for x in v)
         single = {
             "ancestors": ancestors,
-            "ancestor_parents": tuple(int(sk.parents[j]) for j in ancestors),
-            "ancestor_rest_t": tuple(tup(sk.rest_translations[j]) for j in ancestors),
-            "ancestor_rest_r": tuple(tup(sk.rest_rotations[j]) for j in ancestors),
-            "ancestor_index": joints, "bone_index": np.array(self.bones, dtype=np.int64),
+            # what `ik_scalar.solve_arm` reads of a pose: the ancestors and the arm's own bones
+            "read_joints": tuple(sorted(set(ancestors) | set(self.bones))),
+            "read_index": np.array(sorted(set(ancestors) | set(self.bones)), dtype=np.int64),
             "parent": p, "rest_t_u": tup(npd["rest_t_u"]), "rest_r_u": tup(npd["rest_r_u"]),
             "rest_r_f": tup(npd["rest_r_f"]), "rest_r_h": tup(npd["rest_r_h"]),
-            "upper_frame_T": tuple(tup(row) for row in npd["upper_frame_T"]),
-            "fore_frame_T": tuple(tup(row) for row in npd["fore_frame_T"]),
+            "rest_r_h_conjugate": tup(quat.conjugate(npd["rest_r_h"])),
+            "upper_frame_q": tup(quat.from_matrix(npd["upper_frame_T"])),
+            "fore_frame_q": tup(quat.from_matrix(npd["fore_frame_T"])),
             "twist_axis": tup(th), "hand_axis": tup(npd["hand_axis"]), "lo": npd["lo"], "hi": npd["hi"],
             "cap_bottom_joint": self.torso.bottom_joint, "cap_top_joint": self.torso.top_joint,
             "cap_bottom_offset": self.torso.bottom_offset, "cap_top_offset": self.torso.top_offset,

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import quat
 from .errors import SolverError
+from .skeleton import FloatPose
 from .ik import (
     FOREARM_TEST_TO, GOLDEN_STEPS, INV_GOLDEN, ROOT_STEPS, SWIVEL_STEP, UPPER_ARM_TEST_FROM,
     VERTICAL_REFERENCE_BLEND, ArmChain, ArmSolution,
@@ -31,8 +32,7 @@ def solve_arm(chain, rotations, target_position, target_rotation=None, translati
         raise SolverError("solve_arm needs an ArmChain (ArmChain.from_skeleton)")
     sk = chain.skeleton
     fast = chain._single
-    ancestors, parents = fast["ancestors"], fast["ancestor_parents"]
-    rest_t, rest_r = fast["ancestor_rest_t"], fast["ancestor_rest_r"]
+    ancestors = fast["ancestors"]
     n_joints = sk.n_joints
     rotations = np.asarray(rotations, dtype=float)
     if rotations.shape != (n_joints, 4):
@@ -61,107 +61,115 @@ def solve_arm(chain, rotations, target_position, target_rotation=None, translati
     if not math.isfinite(phi0):
         raise SolverError("swivel angle must be finite")
 
-    # Forward kinematics of the arm's ancestors (spine, clavicle) only.
-    local_rots = rotations[fast["ancestor_index"]].tolist()
-    local_locs = None
+    # only the arm's ancestors (spine, clavicle) and its own bones are read
+    read = fast["read_joints"]
+    rows = [None] * n_joints
+    for j, q in zip(read, rotations[fast["read_index"]].tolist()):
+        rows[j] = q
+    locations = None
     if translations is not None:
         translations = np.asarray(translations, dtype=float)
         if translations.shape != (n_joints, 3):
             raise SolverError(f"pose translations must have shape ({n_joints}, 3), got {translations.shape}")
-        local_locs = translations[fast["ancestor_index"]].tolist()
-    world = {}
-    for k, j in enumerate(ancestors):
-        q = local_rots[k]
-        qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        if not qn > 1e-12:
+        locations = dict(zip(read, translations[fast["read_index"]].tolist()))
+    for j in ancestors:
+        q = rows[j]
+        if not math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) > 1e-12:
             raise SolverError(f"pose rotation of '{sk.names[j]}' is not a valid quaternion")
-        q = (q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn)
-        rr = rest_r[k]
-        t = rest_t[k]
-        if local_locs is not None:
-            t = _add(t, _qrot(rr, local_locs[k]))
-        lr = _qmul(rr, q)
-        pj = parents[k]
-        if pj < 0:
-            world[j] = (t, lr)
-        else:
-            pp, pr = world[pj]
-            world[j] = (_add(pp, _qrot(pr, t)), _qmul(pr, lr))
+    if target_rotation is None:
+        cur = rows[chain.hand]
+        if not math.sqrt(sum(x * x for x in cur)) > 1e-12:
+            raise SolverError(f"pose rotation of '{sk.names[chain.hand]}' is not a valid quaternion")
+    q_u, q_f, q_h, phi, reached, E, W, err, clearance = solve_arm_floats(
+        chain, FloatPose(sk, rows, locations), (tx, ty, tz), None if target_rotation is None else qh, phi0,
+        swivel is None, avoid_torso)
+    return ArmSolution(np.array((q_u, q_f, q_h)), chain.bones, phi, reached, np.array(E), np.array(W), err,
+                       clearance)
 
-    Pp, Rp = world[fast["parent"]]
+
+def solve_arm_floats(chain, pose, target, qh, phi0, evidence=True, avoid_torso=True):
+    """`solve_arm` on a `skeleton.FloatPose` (the live path), inputs checked: the wrist target
+    (3-tuple), the hand's unit rotation or None (the hand keeps its local rotation), the
+    starting swivel; `evidence`: move it by the reach and the hand (no swivel given).
+    Returns (upper arm, forearm, hand local rotations on the hemisphere of the pose's,
+    swivel, reached, elbow, wrist, target error, clearance); the pose is not changed."""
+    fast = chain._single
+    world = pose.world
+    tx, ty, tz = target
+    Pp, Rp = world(fast["parent"])
     offset_u = fast["rest_t_u"]
-    if local_locs is not None:
-        offset_u = _add(offset_u, _qrot(fast["rest_r_u"], translations[chain.upper_arm].tolist()))
-    S = _add(Pp, _qrot(Rp, offset_u))
+    location = pose.locations.get(chain.upper_arm)
+    if location is not None:
+        offset_u = _add(offset_u, _qrot(fast["rest_r_u"], location))
+    S = _qpoint(Pp, Rp, offset_u)
+    sx, sy, sz = S
     R_ubase = _qmul(Rp, fast["rest_r_u"])
-    bp, br = world[fast["cap_bottom_joint"]]
-    tp, trr = world[fast["cap_top_joint"]]
-    cap0 = _add(bp, _qrot(br, fast["cap_bottom_offset"]))
-    cap1 = _add(tp, _qrot(trr, fast["cap_top_offset"]))
-    fwd = _qrot(world[fast["chest"]][1], fast["body_forward"])
+    cap0 = _qpoint(*world(fast["cap_bottom_joint"]), fast["cap_bottom_offset"])
+    cap1 = _qpoint(*world(fast["cap_top_joint"]), fast["cap_top_offset"])
+    fwd = _qrot(world(fast["chest"])[1], fast["body_forward"])
 
     a, b = chain.upper_length, chain.lower_length
-    D = (tx - S[0], ty - S[1], tz - S[2])
-    d_raw = math.sqrt(D[0] * D[0] + D[1] * D[1] + D[2] * D[2])
+    dx, dy, dz = tx - sx, ty - sy, tz - sz
+    d_raw = math.sqrt(dx * dx + dy * dy + dz * dz)
     if d_raw > 1e-9:
-        n = (D[0] / d_raw, D[1] / d_raw, D[2] / d_raw)
+        nx, ny, nz = dx / d_raw, dy / d_raw, dz / d_raw
     else:
-        n = fwd
+        nx, ny, nz = fwd
     d = min(max(d_raw, fast["lo"]), fast["hi"])
     c = (a * a - b * b + d * d) / (2.0 * d)
     r = math.sqrt(max(a * a - c * c, 0.0))
-    C = (S[0] + n[0] * c, S[1] + n[1] * c, S[2] + n[2] * c)
-    W = (S[0] + n[0] * d, S[1] + n[1] * d, S[2] + n[2] * d)
+    C = (sx + nx * c, sy + ny * c, sz + nz * c)
+    W = (sx + nx * d, sy + ny * d, sz + nz * d)
+    n = (nx, ny, nz)
     down = fast["world_down"]
-    nd = _dotv(n, down)
-    blend = VERTICAL_REFERENCE_BLEND * nd
+    blend = VERTICAL_REFERENCE_BLEND * (nx * down[0] + ny * down[1] + nz * down[2])
     g = (down[0] - blend * fwd[0], down[1] - blend * fwd[1], down[2] - blend * fwd[2])
-    u = _reject(g, n)
-    ul = _norm(u)
+    k = g[0] * nx + g[1] * ny + g[2] * nz
+    ux, uy, uz = g[0] - k * nx, g[1] - k * ny, g[2] - k * nz
+    ul = math.sqrt(ux * ux + uy * uy + uz * uz)
     if ul <= 1e-9:
-        u = _reject(fwd, n)
-        ul = _norm(u)
+        ux, uy, uz = _reject(fwd, n)
+        ul = math.sqrt(ux * ux + uy * uy + uz * uz)
         if ul <= 1e-9:
-            u = _cross(n, (down[0] + fwd[0], down[1] + fwd[1], down[2] + fwd[2]))
-            ul = _norm(u)
-    u = (u[0] / ul, u[1] / ul, u[2] / ul)
-    v = _cross(n, u)
+            ux, uy, uz = _cross(n, (down[0] + fwd[0], down[1] + fwd[1], down[2] + fwd[2]))
+            ul = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / ul, uy / ul, uz / ul
     if chain.side != "L":
-        v = (-v[0], -v[1], -v[2])
-    if swivel is None and chain.swivel_distance_gain != 0.0:
+        vx, vy, vz = -(ny * uz - nz * uy), -(nz * ux - nx * uz), -(nx * uy - ny * ux)
+    else:
+        vx, vy, vz = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux
+    if evidence and chain.swivel_distance_gain != 0.0:
         phi0 = phi0 + chain.swivel_distance_gain * (1.0 - d / (a + b))
-    if swivel is None and target_rotation is not None and chain.hand_swivel_weight > 0.0:
-        h = _qrot(qh, fast["hand_axis"])
-        hu, hv = _dotv(h, u), _dotv(h, v)
+    if evidence and qh is not None and chain.hand_swivel_weight > 0.0:
+        hx, hy, hz = _qrot(qh, fast["hand_axis"])
+        hu, hv = hx * ux + hy * uy + hz * uz, hx * vx + hy * vy + hz * vz
         delta = math.atan2(-hv, -hu) - phi0
         delta = math.atan2(math.sin(delta), math.cos(delta))
         phi0 = phi0 + chain.hand_swivel_weight * math.hypot(hu, hv) * 0.5 * (1.0 + math.cos(delta)) * delta
 
     phi = phi0
     radius = chain.torso.radius
+    u, v = (ux, uy, uz), (vx, vy, vz)
     geometry = (S, C, r, u, v, W, cap0, cap1)
     clearance = _clearance_scalar(geometry, phi) - radius
     if avoid_torso and clearance < 0.0:
         phi, clearance = _swivel_search_scalar(chain, geometry, phi0, clearance)
 
     cp, sp = math.cos(phi), math.sin(phi)
-    wdir = (cp * u[0] + sp * v[0], cp * u[1] + sp * v[1], cp * u[2] + sp * v[2])
-    E = (C[0] + r * wdir[0], C[1] + r * wdir[1], C[2] + r * wdir[2])
-    hinge = _cross(wdir, n)
-    e_dir = ((E[0] - S[0]) / a, (E[1] - S[1]) / a, (E[2] - S[2]) / a)
-    f_dir = ((W[0] - E[0]) / b, (W[1] - E[1]) / b, (W[2] - E[2]) / b)
-    Qu = _frame_quat(e_dir, hinge, fast["upper_frame_T"])
-    Qf = _frame_quat(f_dir, hinge, fast["fore_frame_T"])
+    wx, wy, wz = cp * ux + sp * vx, cp * uy + sp * vy, cp * uz + sp * vz
+    ex, ey, ez = C[0] + r * wx, C[1] + r * wy, C[2] + r * wz
+    hinge = (wy * nz - wz * ny, wz * nx - wx * nz, wx * ny - wy * nx)
+    Qu = _frame_quat(((ex - sx) / a, (ey - sy) / a, (ez - sz) / a), hinge, fast["upper_frame_q"])
+    Qf = _frame_quat(((W[0] - ex) / b, (W[1] - ey) / b, (W[2] - ez) / b), hinge, fast["fore_frame_q"])
     rest_r_f, rest_r_h = fast["rest_r_f"], fast["rest_r_h"]
     R_fbase = _qmul(Qu, rest_r_f)
-    if target_rotation is None:
-        cur = rotations[chain.hand].tolist()
+    rows = pose.rotations
+    if qh is None:
+        cur = rows[chain.hand]
         cn = math.sqrt(sum(x * x for x in cur))
-        if not cn > 1e-12:
-            raise SolverError(f"pose rotation of '{sk.names[chain.hand]}' is not a valid quaternion")
         qh = _qmul(_qmul(Qf, rest_r_h), (cur[0] / cn, cur[1] / cn, cur[2] / cn, cur[3] / cn))
     elif chain.forearm_twist > 0.0:
-        delta = _qmul(_qmul(_qconj(Qf), qh), _qconj(rest_r_h))
+        delta = _qmul(_qcmul(Qf, qh), fast["rest_r_h_conjugate"])
         ax = fast["twist_axis"]
         along = delta[1] * ax[0] + delta[2] * ax[1] + delta[3] * ax[2]
         tn = math.sqrt(delta[0] * delta[0] + along * along)
@@ -174,18 +182,17 @@ def solve_arm(chain, rotations, target_position, target_rotation=None, translati
                 k = math.sin(share_half) / math.sin(half) if half > 1e-12 else chain.forearm_twist
                 twist = (math.cos(share_half), tw[1] * k, tw[2] * k, tw[3] * k)
             Qf = _qmul(Qf, twist)
-    q_u = _qnormalize(_qmul(_qconj(R_ubase), Qu))
-    q_f = _qnormalize(_qmul(_qconj(R_fbase), Qf))
-    q_h = _qnormalize(_qmul(_qconj(_qmul(Qf, rest_r_h)), qh))
-    current = rotations[fast["bone_index"]].tolist()
     out = []
-    for q, ref in zip((q_u, q_f, q_h), current):
-        if q[0] * ref[0] + q[1] * ref[1] + q[2] * ref[2] + q[3] * ref[3] < 0.0:
-            q = (-q[0], -q[1], -q[2], -q[3])
-        out.append(q)
-    err = math.sqrt((W[0] - tx) ** 2 + (W[1] - ty) ** 2 + (W[2] - tz) ** 2)
-    return ArmSolution(np.array(out), chain.bones, phi, err <= chain.reach_tolerance,
-                       np.array(E), np.array(W), err, clearance)
+    for q, j in zip((_qcmul(R_ubase, Qu), _qcmul(R_fbase, Qf), _qcmul(_qmul(Qf, rest_r_h), qh)), chain.bones):
+        q0, q1, q2, q3 = q
+        qn = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        ref = rows[j]
+        if q0 * ref[0] + q1 * ref[1] + q2 * ref[2] + q3 * ref[3] < 0.0:
+            qn = -qn
+        out.append((q0 / qn, q1 / qn, q2 / qn, q3 / qn))
+    gx, gy, gz = W[0] - tx, W[1] - ty, W[2] - tz
+    err = math.sqrt(gx * gx + gy * gy + gz * gz)
+    return out[0], out[1], out[2], phi, err <= chain.reach_tolerance, (ex, ey, ez), W, err, clearance
 
 
 # -- scalar helpers (tuples of floats) ----------------------------------------------------
@@ -213,62 +220,65 @@ def _reject(a, n):
 
 
 _qmul = quat.multiply_tuple
-_qconj = quat.conjugate_tuple
-_qnormalize = quat.normalize_tuple
+_qcmul = quat.conjugate_multiply_tuple
 _qrot = quat.rotate_tuple
+_qpoint = quat.transform_point_tuple
 
 
-def _frame_quat(axis_dir, hinge, local_frame_T):
-    """Quaternion of the rotation taking a local frame (rows of local_frame_T) onto the
-    world frame (axis_dir, hinge, axis_dir x hinge)."""
-    third = _cross(axis_dir, hinge)
-    (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = local_frame_T
-    # M = [axis_dir hinge third] (columns) @ L^T
-    m00 = axis_dir[0] * l00 + hinge[0] * l10 + third[0] * l20
-    m01 = axis_dir[0] * l01 + hinge[0] * l11 + third[0] * l21
-    m02 = axis_dir[0] * l02 + hinge[0] * l12 + third[0] * l22
-    m10 = axis_dir[1] * l00 + hinge[1] * l10 + third[1] * l20
-    m11 = axis_dir[1] * l01 + hinge[1] * l11 + third[1] * l21
-    m12 = axis_dir[1] * l02 + hinge[1] * l12 + third[1] * l22
-    m20 = axis_dir[2] * l00 + hinge[2] * l10 + third[2] * l20
-    m21 = axis_dir[2] * l01 + hinge[2] * l11 + third[2] * l21
-    m22 = axis_dir[2] * l02 + hinge[2] * l12 + third[2] * l22
-    trace = m00 + m11 + m22
-    if trace >= m00 and trace >= m11 and trace >= m22:
+def _frame_quat(axis_dir, hinge, local_frame_q):
+    """Quaternion (w >= 0) of the rotation taking a local frame onto the world frame
+    (axis_dir, hinge, axis_dir x hinge). local_frame_q: the quaternion of the local frame's
+    rows as a matrix (`quat.from_matrix(local_frame_T)`), so the rotation is the world
+    frame's quaternion times it."""
+    a0, a1, a2 = axis_dir
+    h0, h1, h2 = hinge
+    t0, t1, t2 = a1 * h2 - a2 * h1, a2 * h0 - a0 * h2, a0 * h1 - a1 * h0
+    # the quaternion of the matrix with columns (axis_dir, hinge, third) (quat.from_matrix)
+    trace = a0 + h1 + t2
+    if trace >= a0 and trace >= h1 and trace >= t2:
         s = math.sqrt(1.0 + trace) * 2.0
-        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    elif m00 >= m11 and m00 >= m22:
-        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
-        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    elif m11 >= m22:
-        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
-        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+        fw, fx, fy, fz = 0.25 * s, (h2 - t1) / s, (t0 - a2) / s, (a1 - h0) / s
+    elif a0 >= h1 and a0 >= t2:
+        s = math.sqrt(1.0 + a0 - h1 - t2) * 2.0
+        fw, fx, fy, fz = (h2 - t1) / s, 0.25 * s, (h0 + a1) / s, (t0 + a2) / s
+    elif h1 >= t2:
+        s = math.sqrt(1.0 + h1 - a0 - t2) * 2.0
+        fw, fx, fy, fz = (t0 - a2) / s, (h0 + a1) / s, 0.25 * s, (t1 + h2) / s
     else:
-        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
-        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    q = _qnormalize(q)
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
+        s = math.sqrt(1.0 + t2 - a0 - h1) * 2.0
+        fw, fx, fy, fz = (a1 - h0) / s, (t0 + a2) / s, (t1 + h2) / s, 0.25 * s
+    lw, lx, ly, lz = local_frame_q
+    qw = fw * lw - fx * lx - fy * ly - fz * lz
+    qx = fw * lx + fx * lw + fy * lz - fz * ly
+    qy = fw * ly - fx * lz + fy * lw + fz * lx
+    qz = fw * lz + fx * ly - fy * lx + fz * lw
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if qw < 0.0:
+        n = -n
+    return (qw / n, qx / n, qy / n, qz / n)
 
 
 def _segment_distance_scalar(p0, p1, q0, q1):
-    d1 = (p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2])
-    d2 = (q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2])
-    r = (p0[0] - q0[0], p0[1] - q0[1], p0[2] - q0[2])
-    a = _dotv(d1, d1)
-    e = _dotv(d2, d2)
-    f = _dotv(d2, r)
+    p0x, p0y, p0z = p0
+    q0x, q0y, q0z = q0
+    d1x, d1y, d1z = p1[0] - p0x, p1[1] - p0y, p1[2] - p0z
+    d2x, d2y, d2z = q1[0] - q0x, q1[1] - q0y, q1[2] - q0z
+    rx, ry, rz = p0x - q0x, p0y - q0y, p0z - q0z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
     if a <= 1e-18 and e <= 1e-18:
         s = t = 0.0
     elif a <= 1e-18:
         s = 0.0
         t = min(max(f / e, 0.0), 1.0)
     else:
-        c = _dotv(d1, r)
+        c = d1x * rx + d1y * ry + d1z * rz
         if e <= 1e-18:
             t = 0.0
             s = min(max(-c / a, 0.0), 1.0)
         else:
-            b = _dotv(d1, d2)
+            b = d1x * d2x + d1y * d2y + d1z * d2z
             denom = a * e - b * b
             s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-18 * (a * e + 1e-30) else 0.0
             t = (b * s + f) / e
@@ -278,9 +288,9 @@ def _segment_distance_scalar(p0, p1, q0, q1):
             elif t > 1.0:
                 t = 1.0
                 s = min(max((b - c) / a, 0.0), 1.0)
-    dx = p0[0] + d1[0] * s - q0[0] - d2[0] * t
-    dy = p0[1] + d1[1] * s - q0[1] - d2[1] * t
-    dz = p0[2] + d1[2] * s - q0[2] - d2[2] * t
+    dx = p0x + d1x * s - q0x - d2x * t
+    dy = p0y + d1y * s - q0y - d2y * t
+    dz = p0z + d1z * s - q0z - d2z * t
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 

@@ -17,12 +17,12 @@ foot was planted, or turned more than `step_turn`: feet never slide frame by fra
 feet along a batch of frames; `solve_legs(legs, rotations, translations, ankles, feet)`
 writes the legs into poses (F, J, 4) in place. `plant_feet_single` / `solve_legs_single`
 are their twins for one live frame on Python floats (numpy's per-call overhead would cost
-ten times the arithmetic); the mapping tests hold `map` and `map_batch` equal.
+ten times the arithmetic; `solve_legs_floats`, on a `skeleton.FloatPose`, is what the
+live mapper runs); the mapping tests hold `map` and `map_batch` equal.
 Armature space, metres, Z up, the body facing `body_forward` at rest (Blender's -Y by
 default). Pure numpy.
 """
 
-import functools
 import math
 from dataclasses import dataclass, field
 
@@ -31,8 +31,8 @@ import numpy as np
 from . import quat
 from .body import SIDES
 from .errors import SolverError
-from .ik_scalar import _cross, _frame_quat
-from .skeleton import Skeleton
+from .ik_scalar import _frame_quat
+from .skeleton import FloatPose, Skeleton
 
 # A leg never straightens beyond this share of its length (or its rest extension, when the
 # rig's legs are straighter at rest): past it the ankle follows a soft (exponential)
@@ -81,11 +81,13 @@ class LegChain:
         sk = self.skeleton
         tup = lambda v: tuple(float(c) for c in v)
         object.__setattr__(self, "_fast", {
-            "chain": chain_fast(sk, self._joints), "parent": int(sk.parents[self.thigh]),
+            "parent": int(sk.parents[self.thigh]),
+            # what a solve reads of a pose: the joints down to the hip, and the leg's own bones
+            "read": frozenset(int(j) for j in self._joints) | {self.thigh, self.shin, self.foot},
             "rest_r_t": tup(sk.rest_rotations[self.thigh]), "rest_r_s": tup(sk.rest_rotations[self.shin]),
             "rest_r_f": tup(sk.rest_rotations[self.foot]),
-            "thigh_frame_T": tuple(tup(row) for row in self.thigh_frame_T),
-            "shin_frame_T": tuple(tup(row) for row in self.shin_frame_T),
+            "thigh_frame_q": tup(quat.from_matrix(self.thigh_frame_T)),
+            "shin_frame_q": tup(quat.from_matrix(self.shin_frame_T)),
             "rest_ankle": tup(self.rest_ankle), "rest_foot_rotation": tup(self.rest_foot_rotation),
             "rest_foot_inverse": tup(quat.conjugate(self.rest_foot_rotation)),
             "forward": tup(self.forward), "body_forward": tup(self.body_forward), "up": tup(self.up),
@@ -285,47 +287,6 @@ def _any_perpendicular(n):
 # ---------------------------------------------------------------------------------------
 
 
-def chain_world_tuple(fast, rotations, translations):
-    """{joint: (position, rotation)} float tuples of the joints in `fast` (a chain's
-    (joints, parents, rest translations, rest rotations), ancestors first) for one pose."""
-    joints, parents, rest_t, rest_r = fast
-    local_rots = rotations[list(joints)].tolist()
-    locs = None if translations is None else translations[list(joints)].tolist()
-    mul, rot, norm = quat.multiply_tuple, quat.rotate_tuple, quat.normalize_tuple
-    world = {}
-    for k, j in enumerate(joints):
-        lr = mul(rest_r[k], norm(local_rots[k]))
-        t = rest_t[k]
-        if locs is not None:
-            o = rot(rest_r[k], locs[k])
-            t = (t[0] + o[0], t[1] + o[1], t[2] + o[2])
-        p = parents[k]
-        if p < 0:
-            world[j] = (t, lr)
-        else:
-            pp, pr = world[p]
-            o = rot(pr, t)
-            world[j] = ((pp[0] + o[0], pp[1] + o[1], pp[2] + o[2]), mul(pr, lr))
-    return world
-
-
-@functools.lru_cache(maxsize=64)
-def union_fast(chains):
-    """The `chain_fast` cache of the union of several chains' joints (a tuple of objects with
-    `skeleton` and `_joints`): one FK pass serves them all."""
-    joints = sorted(set(int(j) for c in chains for j in c._joints))
-    return chain_fast(chains[0].skeleton, joints)
-
-
-def chain_fast(skeleton, joints):
-    """The float-tuple cache `chain_world_tuple` reads, for sorted `joints`."""
-    joints = tuple(int(j) for j in joints)
-    tup = lambda v: tuple(float(c) for c in v)
-    return (joints, tuple(int(skeleton.parents[j]) for j in joints),
-            tuple(tup(skeleton.rest_translations[j]) for j in joints),
-            tuple(tup(skeleton.rest_rotations[j]) for j in joints))
-
-
 def plant_feet_single(legs, state, root_position, root_rotation, rest_root_rotation, floor_height=0.0,
                       step_distance=STEP_DISTANCE, step_turn=STEP_TURN):
     """`plant_feet` for one frame: {side: ankle (3-tuple)}, {side: foot rotation (4-tuple)}."""
@@ -363,19 +324,34 @@ def plant_feet_single(legs, state, root_position, root_rotation, rest_root_rotat
 
 def solve_legs_single(legs, rotations, translations, ankles, feet):
     """`solve_legs` for one pose (J, 4) in place, on floats; returns {side: ankle (3,)}."""
-    mul, conj, rot, norm = quat.multiply_tuple, quat.conjugate_tuple, quat.rotate_tuple, quat.normalize_tuple
+    if not legs:
+        return {}
+    read = sorted(set().union(*(leg._fast["read"] for leg in legs.values())))
+    pose = FloatPose.from_arrays(next(iter(legs.values())).skeleton, rotations, translations, read)
+    out = solve_legs_floats(legs, pose, ankles, feet)
+    for leg in legs.values():
+        for j in leg.bones:
+            rotations[j] = pose.rotations[j]
+    return {side: np.array(ankle) for side, ankle in out.items()}
+
+
+def solve_legs_floats(legs, pose, ankles, feet):
+    """`solve_legs_single` on a `skeleton.FloatPose` in place (the live path); returns {side:
+    the ankle reached (3-tuple)}."""
+    mul, cmul, rot, norm = quat.multiply_tuple, quat.conjugate_multiply_tuple, quat.rotate_tuple, quat.normalize_tuple
     out = {}
-    world = chain_world_tuple(union_fast(tuple(legs.values())), rotations, translations) if legs else {}
+    rows = pose.rotations
+    world = pose.world
     for side, leg in legs.items():
         fast = leg._fast
-        H, parent_rot = world[leg.thigh][0], world[fast["parent"]][1]
-        base_t = mul(parent_rot, fast["rest_r_t"])
-        target = ankles[side]
+        hx, hy, hz = world(leg.thigh)[0]
+        base_t = mul(world(fast["parent"])[1], fast["rest_r_t"])
+        tx, ty, tz = ankles[side]
         a, b = leg.upper_length, leg.lower_length
-        D = (target[0] - H[0], target[1] - H[1], target[2] - H[2])
-        d_raw = math.sqrt(D[0] * D[0] + D[1] * D[1] + D[2] * D[2])
+        dx, dy, dz = tx - hx, ty - hy, tz - hz
+        d_raw = math.sqrt(dx * dx + dy * dy + dz * dz)
         k = 1.0 / max(d_raw, 1e-9)
-        n = (D[0] * k, D[1] * k, D[2] * k)
+        nx, ny, nz = dx * k, dy * k, dz * k
         full = a + b
         soft = min(leg.soft_start, full * (1.0 - 1e-6))
         d = soft + (full - soft) * (1.0 - math.exp(-(d_raw - soft) / (full - soft))) if d_raw > soft else d_raw
@@ -383,32 +359,28 @@ def solve_legs_single(legs, rotations, translations, ankles, feet):
         c = (a * a - b * b + d * d) / (2.0 * d)
         r = math.sqrt(max(a * a - c * c, 0.0))
         foot = feet[side]
-        f1 = rot(world[leg.root][1], fast["body_forward"])
+        f1 = rot(world(leg.root)[1], fast["body_forward"])
         f2 = rot(mul(foot, fast["rest_foot_inverse"]), fast["forward"])
-        fwd = (f1[0] + f2[0], f1[1] + f2[1], f1[2] + f2[2])
-        along = fwd[0] * n[0] + fwd[1] * n[1] + fwd[2] * n[2]
-        u = (fwd[0] - along * n[0], fwd[1] - along * n[1], fwd[2] - along * n[2])
-        un = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        fx, fy, fz = f1[0] + f2[0], f1[1] + f2[1], f1[2] + f2[2]
+        along = fx * nx + fy * ny + fz * nz
+        ux, uy, uz = fx - along * nx, fy - along * ny, fz - along * nz
+        un = math.sqrt(ux * ux + uy * uy + uz * uz)
         if un > 1e-6:
-            u = (u[0] / un, u[1] / un, u[2] / un)
+            ux, uy, uz = ux / un, uy / un, uz / un
         else:
-            u = tuple(_any_perpendicular(np.array([n]))[0].tolist())
+            ux, uy, uz = _any_perpendicular(np.array([(nx, ny, nz)]))[0].tolist()
         # the knee and ankle relative to the hip, then the bones' directions
-        kx, ky, kz = n[0] * c + u[0] * r, n[1] * c + u[1] * r, n[2] * c + u[2] * r
-        ax, ay, az = n[0] * d, n[1] * d, n[2] * d
-        A = (H[0] + ax, H[1] + ay, H[2] + az)
-        hinge = _cross(n, u)
-        e_dir = (kx / a, ky / a, kz / a)
-        f_dir = ((ax - kx) / b, (ay - ky) / b, (az - kz) / b)
-        Qt = _frame_quat(e_dir, hinge, fast["thigh_frame_T"])
-        Qs = _frame_quat(f_dir, hinge, fast["shin_frame_T"])
-        q_t = norm(mul(conj(base_t), Qt))
-        q_s = norm(mul(conj(mul(Qt, fast["rest_r_s"])), Qs))
-        q_f = norm(mul(conj(mul(Qs, fast["rest_r_f"])), foot))
-        for j, q in zip(leg.bones, (q_t, q_s, q_f)):
-            old = rotations[j]
+        kx, ky, kz = nx * c + ux * r, ny * c + uy * r, nz * c + uz * r
+        ax, ay, az = nx * d, ny * d, nz * d
+        hinge = (ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux)
+        Qt = _frame_quat((kx / a, ky / a, kz / a), hinge, fast["thigh_frame_q"])
+        Qs = _frame_quat(((ax - kx) / b, (ay - ky) / b, (az - kz) / b), hinge, fast["shin_frame_q"])
+        for j, q in zip(leg.bones, (norm(cmul(base_t, Qt)), norm(cmul(mul(Qt, fast["rest_r_s"]), Qs)),
+                                    norm(cmul(mul(Qs, fast["rest_r_f"]), foot)))):
+            old = rows[j]
             if q[0] * old[0] + q[1] * old[1] + q[2] * old[2] + q[3] * old[3] < 0.0:
                 q = (-q[0], -q[1], -q[2], -q[3])
-            rotations[j] = q
-        out[side] = np.array(A)
+            rows[j] = q
+        pose.moved(leg.thigh)
+        out[side] = (hx + ax, hy + ay, hz + az)
     return out

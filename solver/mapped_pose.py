@@ -112,9 +112,9 @@ def calibration_mismatch(made_for, rig_bones, parts):
 def align_to_previous(pose, previous):
     """Flip each bone's quaternion to the hemisphere of the previous frame's (in place)."""
     if previous is not None:
-        flip = np.einsum("ij,ij->i", pose, previous) < 0.0
-        if flip.any():
-            pose[flip] *= -1.0
+        dots = np.einsum("ij,ij->i", pose, previous)
+        if not dots.min() >= 0.0:  # one reduction in the common case (NaN: row by row)
+            pose[dots < 0.0] *= -1.0
     return pose
 
 

@@ -64,10 +64,10 @@ body_forward=(0, -1, 0))``
     values). A part missing this frame holds its last value; a part never seen leaves its
     limb at rest; the spine must have been seen once. Leave out samples flagged untracked:
     a non-finite sample raises a SolverError and is not held. ``fingers = {'glove.R': 5
-    curls 0..1 thumb..pinky, 'glove.L': ...}``, held likewise. About 0.2 ms per frame on
-    the sample rig with four trackers and a glove for the upper body, and about three
-    quarters of that again for the planted legs and the clavicles
-    (`tests/benchmarks/bench_mapping.py` measures both).
+    curls 0..1 thumb..pinky, 'glove.L': ...}``, held likewise. About 0.3 ms per frame on
+    the sample rig with four trackers, a glove, the clavicles and the planted legs, on a
+    slow machine (`tests/benchmarks/bench_mapping.py` measures it with and without the
+    legs and clavicles).
 
     ``.map_batch(trackers_arrays, fingers_arrays=None) -> MappedPose`` with a leading
     frame axis: ``{part: ((F, 3), (F, 4)) or (F, 7) rows}``, ``{'glove.R': (F, 5)}``; a
@@ -114,7 +114,10 @@ The tracker path's order per frame is `calibration.map_frame` -> `local_channels
 -> `ik_scalar.solve_arm`
 per hand -> glove curls -> `legs.plant_feet_single` + `legs.solve_legs_single`; each
 bone's quaternion is then kept on the hemisphere of the previous frame's, so a recorded
-Action has no sign flips. `map_batch` runs the vectorised twins of the same steps.
+Action has no sign flips. `map` runs those steps' `*_floats` cores on one
+`skeleton.FloatPose` (the frame's pose as float tuples, each joint's transform computed
+once and shared by the stages: per live frame the cost is the number of Python and numpy
+operations, not the arithmetic); `map_batch` runs the vectorised twins of the same steps.
 """
 
 import dataclasses
@@ -124,19 +127,22 @@ import numpy as np
 
 from . import quat
 from .body import ARM_CHAIN, SIDES, TRACKED_PARTS
-from .calibration import Calibration, average_pose, calibrate, local_channels, map_frame
+from .calibration import (
+    Calibration, average_pose, calibrate, local_channels, map_frame, map_frame_floats, root_channels_floats,
+)
 from .errors import SolverError
-from .fingers import curl_fingers, curl_fingers_batch, hand_finger_chains
+from .fingers import curl_fingers_batch, curl_fingers_floats, hand_finger_chains
 from .ik import ArmChain, TorsoCapsule, solve_arm_batch
-from .ik_scalar import solve_arm
-from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, solve_legs, solve_legs_single
+from .ik_scalar import solve_arm_floats
+from .legs import FootState, legs_from_bone_map, plant_feet, plant_feet_single, solve_legs, solve_legs_floats
 from .shoulders import (
-    TrunkLean, clavicles_from_bone_map, lean_trunk, lean_trunk_single, place_clavicles, place_clavicles_single,
+    TrunkLean, clavicles_from_bone_map, lean_trunk, lean_trunk_floats, place_clavicles, place_clavicles_floats,
 )
 from .mapped_pose import (
     MappedPose, NAN3, align_to_previous, calibration_mismatch, check_bone_map, continuous, forward_fill,
 )
-from .spine import SpineChain, distribute_spine
+from .skeleton import FloatPose
+from .spine import SpineChain, distribute_spine, distribute_spine_floats
 from .tpose_checks import check_tpose, refused, straighten_tpose
 
 
@@ -160,23 +166,32 @@ REQUIRED_ROLES = ("root", "spine", "head") + tuple(f"{r}.{s}" for s in SIDES for
 def _pose_sample(part, value):
     """One tracker sample as validated float tuples (position, rotation): a (position,
     rotation) pair or a POSE sample's 7 values. A bad sample raises and is not held."""
-    as_floats = lambda v: v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
     try:
         if len(value) == 7:
-            values = as_floats(value)
+            px, py, pz, qw, qx, qy, qz = _floats(value)
         else:
             position, rotation = value
-            values = as_floats(position) + as_floats(rotation)
+            px, py, pz, qw, qx, qy, qz = _floats(position) + _floats(rotation)
     except (TypeError, ValueError):
-        values = ()
-    if len(values) != 7:
         raise SolverError(f"the sample of '{part}' must be (position, rotation) or 7 numbers "
-                          f"(px, py, pz, qw, qx, qy, qz)")
-    if not all(map(math.isfinite, values)):
+                          f"(px, py, pz, qw, qx, qy, qz)") from None
+    finite = math.isfinite
+    if not (finite(px) and finite(py) and finite(pz) and finite(qw) and finite(qx) and finite(qy) and finite(qz)):
         raise SolverError(f"the sample of '{part}' is not finite")
-    if values[3] * values[3] + values[4] * values[4] + values[5] * values[5] + values[6] * values[6] < 1e-18:
+    if qw * qw + qx * qx + qy * qy + qz * qz < 1e-18:
         raise SolverError(f"the sample of '{part}' has a zero quaternion")
-    return (tuple(values[:3]), tuple(values[3:]))
+    return ((px, py, pz), (qw, qx, qy, qz))
+
+
+def _floats(values):
+    """A list of Python floats of a sequence or array."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(map(float, values))
+
+
+def _unit(q):
+    """A quaternion tuple divided by its length."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def _stack_parts(arrays, parts, label):
@@ -262,6 +277,10 @@ class TrackerMapper:
         self._check_tpose = bool(check_tpose)
         self.tpose_checks = []
         self._base = skeleton.rest_pose()
+        # the live path's constants as floats: the rest pose's rows, the root's rest offset
+        self._base_rows = [tuple(q) for q in self._base.tolist()]
+        self._root_rest_t = tuple(skeleton.rest_translations[self.root].tolist())
+        self._root_inverse_rest = quat.conjugate_tuple(tuple(skeleton.rest_rotations[self.root].tolist()))
         self._calibration = None
         if calibration is not None:
             self.calibration = calibration
@@ -288,6 +307,7 @@ class TrackerMapper:
         """Forget held tracker/glove samples and the previous pose (a new take)."""
         self._held = {}
         self._held_curls = {}
+        self._curls_written = {}
         self._previous = None
         self._feet = FootState()
 
@@ -351,42 +371,53 @@ class TrackerMapper:
                 held[part] = _pose_sample(part, value)
         if "spine" not in held:
             raise SolverError("no sample of the 'spine' tracker yet: the root cannot be placed")
-        m = map_frame(cal, held)
-        sk = self.skeleton
-        pose = self._base.copy()
-        translations = np.zeros((sk.n_joints, 3))
-        translations[self.root], pose[self.root] = local_channels(sk, self.root, m.root_position, m.root_rotation)
-        if "head" in m.rotations:
-            pose = distribute_spine(self.spine, pose, m.rotations["head"])
+        # One pose on floats through every stage, each joint's transform computed once
+        # (`FloatPose`): numpy's per-call overhead would cost more than the arithmetic.
+        root_position, root_rotation, rotations, positions, _centre = map_frame_floats(cal, held)
+        root = self.root
+        location, root_local = root_channels_floats(self._root_inverse_rest, self._root_rest_t, root_position,
+                                                    root_rotation)
+        pose = FloatPose(self.skeleton, list(self._base_rows), {root: location})
+        pose.rotations[root] = root_local
+        if "head" in rotations:
+            distribute_spine_floats(self.spine, pose, quat.normalize_tuple(rotations["head"]))
         if self.clavicles:
-            hands = {side: m.positions[f"hand.{side}"] for side in self.clavicles if f"hand.{side}" in m.positions}
-            placed = place_clavicles_single(self.clavicles, pose, translations, hands)
+            hands = {side: positions[f"hand.{side}"] for side in self.clavicles if f"hand.{side}" in positions}
+            placed = place_clavicles_floats(self.clavicles, pose, hands)
             if any(short for _angle, _recruited, short in placed.values()):
-                lean_trunk_single(self.trunk_lean, self.clavicles, pose, translations, hands)
-        reached, clearance, swivel, targets, wrists, elbows = {}, {}, {}, {}, {}, {}
+                lean_trunk_floats(self.trunk_lean, self.clavicles, pose, hands)
+        reached, clearance, swivel, seen = {}, {}, {}, []
+        rows = pose.rotations
         for side, chain in self.arms.items():
             part = f"hand.{side}"
-            if part in m.positions:
-                solution = solve_arm(chain, pose, m.positions[part], m.rotations[part], translations,
-                                     avoid_torso=self.avoid_torso)
-                solution.write(pose)
-                reached[side] = solution.reached
-                clearance[side] = solution.clearance
-                swivel[side] = solution.swivel_angle
-                targets[side] = m.positions[part]
-                wrists[side] = solution.wrist_position
-                elbows[side] = solution.elbow_position
+            target = positions.get(part)
+            if target is not None:
+                q_u, q_f, q_h, phi, reached[side], elbow, wrist, _err, clearance[side] = solve_arm_floats(
+                    chain, pose, target, _unit(rotations[part]), chain.default_swivel, True, self.avoid_torso)
+                rows[chain.upper_arm], rows[chain.forearm], rows[chain.hand] = q_u, q_f, q_h
+                pose.moved(chain.upper_arm)
+                swivel[side] = phi
+                seen.append((side, target, wrist, elbow))
             else:
                 reached[side], clearance[side], swivel[side] = False, math.nan, math.nan
-                targets[side] = wrists[side] = elbows[side] = NAN3
-        curl_fingers(pose, self.fingers, self._held_curls, fingers)
+        curl_fingers_floats(rows, self.fingers, self._held_curls, fingers, self._curls_written)
         if self.legs:
-            ankles, feet = plant_feet_single(self.legs, self._feet, m.root_position, m.root_rotation,
+            ankles, feet = plant_feet_single(self.legs, self._feet, root_position, root_rotation,
                                              cal.rig_root_rotation)
-            solve_legs_single(self.legs, pose, translations, ankles, feet)
-        self._previous = align_to_previous(pose, self._previous)
-        return MappedPose(pose, translations, reached, clearance, swivel, targets, wrists, elbows,
-                          m.root_position, m.root_rotation)
+            solve_legs_floats(self.legs, pose, ankles, feet)
+        self._previous = out = align_to_previous(pose.array(), self._previous)
+        translations = np.zeros((self.skeleton.n_joints, 3))
+        translations[root] = location
+        # the arms' points and the root in one array, handed out as rows
+        points = np.array([p for _side, target, wrist, elbow in seen for p in (target, wrist, elbow)]
+                          + [root_position])
+        targets, wrists, elbows = {}, {}, {}
+        for side in self.arms:
+            targets[side] = wrists[side] = elbows[side] = NAN3
+        for k, (side, _target, _wrist, _elbow) in enumerate(seen):
+            targets[side], wrists[side], elbows[side] = points[3 * k], points[3 * k + 1], points[3 * k + 2]
+        return MappedPose(out, translations, reached, clearance, swivel, targets, wrists, elbows,
+                          points[-1], np.array(root_rotation))
 
     def _solve_legs(self, poses, translations, root_positions, root_rotations):
         """Both legs of poses (F, J, 4) onto the planted feet (in place); the feet's state

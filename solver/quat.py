@@ -219,12 +219,22 @@ def multiply_tuple(a, b):
             aw * bz + ax * by - ay * bx + az * bw)
 
 
+def conjugate_multiply_tuple(a, b):
+    """conjugate(a) * b of two (w, x, y, z) tuples, in one step (the same values)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw + ax * bx + ay * by + az * bz,
+            aw * bx - ax * bw - ay * bz + az * by,
+            aw * by + ax * bz - ay * bw - az * bx,
+            aw * bz - ax * by + ay * bx - az * bw)
+
+
 def conjugate_tuple(q):
     return (q[0], -q[1], -q[2], -q[3])
 
 
 def normalize_tuple(q):
-    n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) ** 0.5
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
@@ -238,6 +248,18 @@ def rotate_tuple(q, v):
     return (vx + w * tx + (y * tz - z * ty),
             vy + w * ty + (z * tx - x * tz),
             vz + w * tz + (x * ty - y * tx))
+
+
+def transform_point_tuple(position, q, v):
+    """position + rotate_tuple(q, v), in one step (the same values): the point v of a frame
+    at `position` turned by q."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (position[0] + (vx + w * tx + (y * tz - z * ty)), position[1] + (vy + w * ty + (z * tx - x * tz)),
+            position[2] + (vz + w * tz + (x * ty - y * tx)))
 
 
 def power_tuple(q, t):

@@ -38,8 +38,7 @@ from . import quat
 from .body import SIDES
 from .errors import SolverError
 from .ik_scalar import _cross, _dotv, _norm
-from .legs import chain_fast, chain_world_tuple, union_fast
-from .skeleton import Skeleton
+from .skeleton import FloatPose, Skeleton
 
 ELEVATION_GAIN = 0.5
 ELEVATION_MAX = math.radians(30.0)
@@ -80,7 +79,7 @@ class ClavicleChain:
         sk = self.skeleton
         tup = lambda v: tuple(float(c) for c in v)
         object.__setattr__(self, "_fast", {
-            "chain": chain_fast(sk, self._joints), "chest": int(sk.parents[self.clavicle]),
+            "chest": int(sk.parents[self.clavicle]),
             "rest_rotation": tup(sk.rest_rotations[self.clavicle]), "up": tup(self.up),
             "forward": tup(self.forward), "outward": tup(self.outward),
             "rest_direction": tup(self.rest_direction),
@@ -227,47 +226,87 @@ def place_clavicles_single(clavicles, rotations, translations, targets, recruit=
     """`place_clavicles` for one pose (J, 4) in place; targets {side: (3,)}. Returns {side:
     (elevation + protraction, recruited angle, still out of reach)}: only a side still out
     of reach needs `lean_trunk_single`."""
-    mul, conj, rot, norm = quat.multiply_tuple, quat.conjugate_tuple, quat.rotate_tuple, quat.normalize_tuple
-    out = {}
-    # one FK pass for both sides: a clavicle is no ancestor of the other side's arm
-    world = chain_world_tuple(union_fast(tuple(clavicles.values())), rotations, translations) if clavicles else {}
+    if not clavicles:
+        return {}
+    read = sorted(set().union(*(set(chain._joints.tolist()) for chain in clavicles.values())))
+    pose = FloatPose.from_arrays(next(iter(clavicles.values())).skeleton, rotations, translations, read)
+    out = place_clavicles_floats(clavicles, pose, {side: tuple(float(c) for c in target)
+                                                   for side, target in targets.items()}, recruit)
+    for chain in clavicles.values():
+        rotations[chain.clavicle] = pose.rotations[chain.clavicle]
+    return out
+
+
+def place_clavicles_floats(clavicles, pose, targets, recruit=True):
+    """`place_clavicles_single` on a `skeleton.FloatPose` (in place; targets {side: 3-tuple}):
+    the live path, reading the transforms the pose has computed already."""
+    mul, cmul, rot, norm = quat.multiply_tuple, quat.conjugate_multiply_tuple, quat.rotate_tuple, quat.normalize_tuple
+    out, frames = {}, {}
+    world = pose.world
     for side, chain in clavicles.items():
-        if side not in targets:
+        target = targets.get(side)
+        if target is None:
             continue
         fast = chain._fast
-        target = tuple(float(c) for c in targets[side])
-        pivot, clavicle_rot = world[chain.clavicle]
-        shoulder = world[chain.upper_arm][0]
-        chest_rot = world[fast["chest"]][1]
-        up, forward, outward = (rot(chest_rot, fast[k]) for k in ("up", "forward", "outward"))
-        to_hand = (target[0] - shoulder[0], target[1] - shoulder[1], target[2] - shoulder[2])
-        distance = _norm(to_hand)
-        along_up, along_forward, along_out = _dotv(to_hand, up), _dotv(to_hand, forward), _dotv(to_hand, outward)
+        pivot, clavicle_rot = world(chain.clavicle)
+        px, py, pz = pivot
+        sx, sy, sz = world(chain.upper_arm)[0]
+        chest_rot = world(fast["chest"])[1]
+        # the body's axes this frame: the chest's rotation as a matrix, applied to each
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = _matrix_tuple(chest_rot)
+        a0, a1, a2 = fast["up"]
+        upx, upy, upz = m00 * a0 + m01 * a1 + m02 * a2, m10 * a0 + m11 * a1 + m12 * a2, m20 * a0 + m21 * a1 + m22 * a2
+        a0, a1, a2 = fast["forward"]
+        fwx, fwy, fwz = m00 * a0 + m01 * a1 + m02 * a2, m10 * a0 + m11 * a1 + m12 * a2, m20 * a0 + m21 * a1 + m22 * a2
+        a0, a1, a2 = fast["outward"]
+        otx, oty, otz = m00 * a0 + m01 * a1 + m02 * a2, m10 * a0 + m11 * a1 + m12 * a2, m20 * a0 + m21 * a1 + m22 * a2
+        hx, hy, hz = target[0] - sx, target[1] - sy, target[2] - sz
+        distance = math.sqrt(hx * hx + hy * hy + hz * hz)
+        along_up = hx * upx + hy * upy + hz * upz
+        along_forward = hx * fwx + hy * fwy + hz * fwz
+        along_out = hx * otx + hy * oty + hz * otz
         extension = _smoothstep_scalar((distance / chain.reach - EXTENSION_START) / (EXTENSION_FULL - EXTENSION_START))
-        height = math.atan2(along_up, math.hypot(along_forward, along_out))
-        elevation = min(max(ELEVATION_GAIN * height, 0.0), ELEVATION_MAX) * extension
         horizontal = math.hypot(along_forward, along_out)
+        height = math.atan2(along_up, horizontal)
+        elevation = min(max(ELEVATION_GAIN * height, 0.0), ELEVATION_MAX) * extension
         front = math.atan2(along_forward, along_out)
         ahead = _smoothstep_scalar(along_forward / max(FRONT_FADE * horizontal, 1e-12))
         level = _smoothstep_scalar(horizontal / max(distance, 1e-12))
         protraction = min(max(PROTRACTION_GAIN * front, 0.0), PROTRACTION_MAX) * extension * level * ahead
-        turn = mul(_rotation_tuple(_cross(outward, forward), protraction), _rotation_tuple(_cross(outward, up), elevation))
-        arm = rot(turn, (shoulder[0] - pivot[0], shoulder[1] - pivot[1], shoulder[2] - pivot[2]))
+        turn = mul(_rotation_tuple((oty * fwz - otz * fwy, otz * fwx - otx * fwz, otx * fwy - oty * fwx), protraction),
+                   _rotation_tuple((oty * upz - otz * upy, otz * upx - otx * upz, otx * upy - oty * upx), elevation))
+        arm = rot(turn, (sx - px, sy - py, sz - pz))
         recruited = 0.0
         short = False
         if recruit:
-            rest_dir = rot(chest_rot, fast["rest_direction"])
-            used = math.acos(min(max(_dotv(arm, rest_dir) / max(_norm(arm), 1e-12), -1.0), 1.0))
-            point = (pivot[0] + arm[0], pivot[1] + arm[1], pivot[2] + arm[2])
+            a0, a1, a2 = fast["rest_direction"]
+            rest_dot = (arm[0] * (m00 * a0 + m01 * a1 + m02 * a2) + arm[1] * (m10 * a0 + m11 * a1 + m12 * a2)
+                        + arm[2] * (m20 * a0 + m21 * a1 + m22 * a2))
+            used = math.acos(min(max(rest_dot / max(_norm(arm), 1e-12), -1.0), 1.0))
+            point = (px + arm[0], py + arm[1], pz + arm[2])
             axis, recruited, short = _reach_turn_scalar(pivot, point, target, chain.reach * REACH_SHARE,
                                                         max(RECRUIT_MAX - used, 0.0))
             if recruited > 0.0:
                 turn = mul(_rotation_tuple(axis, recruited), turn)
-        world_rot = mul(turn, clavicle_rot)
         base = mul(chest_rot, fast["rest_rotation"])
-        _store(rotations, chain.clavicle, norm(mul(conj(base), world_rot)))
+        turned = mul(turn, clavicle_rot)
+        _store(pose.rotations, chain.clavicle, norm(cmul(base, turned)))
         out[side] = (elevation + protraction, recruited, short)
+        frames[chain.clavicle] = (pivot, turned)
+    # the clavicles turned about their heads: what hangs from them is computed afresh
+    for clavicle, frame in frames.items():
+        pose.moved(clavicle, frame)
     return out
+
+
+def _matrix_tuple(q):
+    """The rotation matrix of a unit quaternion (w, x, y, z), row by row, as 9 floats."""
+    w, x, y, z = q
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
 
 
 # ---------------------------------------------------------------------------------------
@@ -284,10 +323,6 @@ class TrunkLean:
     joint: int
     head: int
     _joints: np.ndarray = field(repr=False)
-    _fast: tuple = field(init=False, repr=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "_fast", chain_fast(self.skeleton, self._joints))
 
     @classmethod
     def from_spine(cls, spine_chain, clavicles):
@@ -328,7 +363,7 @@ def _reach_turn_scalar(pivot, point, target, reach, budget):
     if _norm(axis) <= 1e-12:
         return (0.0, 0.0, 1.0), 0.0, True
     psi = math.acos(min(max(_dotv(arm, to_target) / max(span * distance, 1e-12), -1.0), 1.0))
-    need = (distance ** 2 + span ** 2 - reach ** 2) / max(2.0 * distance * span, 1e-12)
+    need = (distance * distance + span * span - reach * reach) / max(2.0 * distance * span, 1e-12)
     goal = 0.0 if need >= 1.0 else math.acos(min(max(need, -1.0), 1.0))
     wanted = max(psi - goal, 0.0)
     # short of the budget, the target ends exactly at reach; at the budget it may stay out
@@ -369,17 +404,27 @@ def lean_trunk(lean, clavicles, rotations, translations, targets, limit=TRUNK_RE
 
 def lean_trunk_single(lean, clavicles, rotations, translations, targets, limit=TRUNK_RECRUIT_MAX):
     """`lean_trunk` for one pose (J, 4) in place, on floats."""
+    pose = FloatPose.from_arrays(lean.skeleton, rotations, translations, lean._joints.tolist())
+    out = lean_trunk_floats(lean, clavicles, pose, {side: tuple(float(c) for c in target)
+                                                    for side, target in targets.items()}, limit)
+    for j in (lean.joint, lean.head):
+        rotations[j] = pose.rotations[j]
+    return out
+
+
+def lean_trunk_floats(lean, clavicles, pose, targets, limit=TRUNK_RECRUIT_MAX):
+    """`lean_trunk_single` on a `skeleton.FloatPose` in place (targets {side: 3-tuple})."""
     mul, conj, norm = quat.multiply_tuple, quat.conjugate_tuple, quat.normalize_tuple
     sk = lean.skeleton
     out = {}
     head_parent = int(sk.parents[lean.head])
+    world = pose.world
     for side, chain in clavicles.items():
-        if side not in targets:
+        target = targets.get(side)
+        if target is None:
             continue
-        world = chain_world_tuple(lean._fast, rotations, translations)
-        target = tuple(float(c) for c in targets[side])
-        pivot = world[lean.joint][0]
-        point = world[chain.upper_arm][0]
+        pivot = world(lean.joint)[0]
+        point = world(chain.upper_arm)[0]
         axis, angle, _short = _reach_turn_scalar(pivot, point, target, chain.reach * REACH_SHARE, limit)
         out[side] = angle
         if angle <= 0.0:
@@ -387,10 +432,12 @@ def lean_trunk_single(lean, clavicles, rotations, translations, targets, limit=T
         turn = _rotation_tuple(axis, angle)
         parent = int(sk.parents[lean.joint])
         rest_r = tuple(float(c) for c in sk.rest_rotations[lean.joint])
-        base = mul(world[parent][1], rest_r) if parent >= 0 else rest_r
-        _store(rotations, lean.joint, norm(mul(conj(base), mul(turn, world[lean.joint][1]))))
-        head_base = mul(mul(turn, world[head_parent][1]), tuple(float(c) for c in sk.rest_rotations[lean.head]))
-        _store(rotations, lean.head, norm(mul(conj(head_base), world[lean.head][1])))
+        lean_rot, head_parent_rot, head_rot = world(lean.joint)[1], world(head_parent)[1], world(lean.head)[1]
+        base = mul(world(parent)[1], rest_r) if parent >= 0 else rest_r
+        _store(pose.rotations, lean.joint, norm(mul(conj(base), mul(turn, lean_rot))))
+        head_base = mul(mul(turn, head_parent_rot), tuple(float(c) for c in sk.rest_rotations[lean.head]))
+        _store(pose.rotations, lean.head, norm(mul(conj(head_base), head_rot)))
+        pose.moved(lean.joint)
     return out
 
 

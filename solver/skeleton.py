@@ -11,6 +11,8 @@ armature-space pose matrix (`PoseBone.matrix`). Bone scale is taken as 1: the ri
 are rigid, and keeping scale out lets every transform stay a (position, quaternion) pair.
 """
 
+import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +39,7 @@ class Skeleton:
     _index: dict = field(init=False, repr=False, compare=False)
     _chains: dict = field(init=False, repr=False, compare=False)
     _levels: tuple = field(init=False, repr=False, compare=False)
+    _floats: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         names = tuple(str(n) for n in self.names)
@@ -85,6 +88,15 @@ class Skeleton:
         levels = tuple(
             (np.flatnonzero(depth == d), parents[depth == d]) for d in range(int(depth.max(initial=0)) + 1))
         object.__setattr__(self, "_levels", levels)
+        # Plain-float copies for `FloatPose` (the live path): parents, rest offsets and
+        # rotations as tuples, and each joint's descendants (itself included).
+        below = [{i} for i in range(n)]
+        for i in range(n - 1, -1, -1):
+            if parents[i] >= 0:
+                below[parents[i]] |= below[i]
+        object.__setattr__(self, "_floats", (
+            tuple(int(p) for p in parents), tuple(tuple(v) for v in t.tolist()),
+            tuple(tuple(q) for q in r.tolist()), tuple(frozenset(b) for b in below)))
 
     # -- construction ---------------------------------------------------------------
 
@@ -255,6 +267,99 @@ class Skeleton:
     def fk_matrices(self, rotations, translations=None):
         """Armature-space pose matrices (..., J, 4, 4), Blender `PoseBone.matrix`."""
         return compose_matrices(*self.fk(rotations, translations))
+
+
+class FloatPose:
+    """One pose on Python floats, with its armature-space transforms computed on demand.
+
+    The live mapping's stages (spine, clavicles, arms, legs, fingers) read and write one
+    frame's pose here instead of in numpy arrays: for one pose numpy's per-call overhead
+    costs ten times the arithmetic, and each stage would otherwise redo the forward
+    kinematics of the joints above it. `rotations` is a list of (w, x, y, z) tuples (local,
+    Blender channels, the skeleton's order), `locations` {joint: (x, y, z)} for the joints
+    whose location is not zero. `world(j)` is joint j's (position, rotation) by the
+    convention of `Skeleton.fk`, cached; a stage that writes rotations calls `moved(j)`
+    for the topmost joint it changed, so the transforms below are computed afresh.
+    """
+
+    __slots__ = ("rotations", "locations", "_world", "_floats")
+
+    def __init__(self, skeleton, rotations, locations=None):
+        self.rotations = rotations
+        self.locations = {} if locations is None else locations
+        self._world = {}
+        self._floats = skeleton._floats
+
+    @classmethod
+    def from_arrays(cls, skeleton, rotations, translations=None, joints=None):
+        """The pose of arrays (J, 4) / (J, 3) or None (every location, zero or not, is kept);
+        with `joints` (indices), only their rows are read (the others are None)."""
+        rotations = np.asarray(rotations, dtype=float)
+        if joints is None:
+            rows = [tuple(q) for q in rotations.tolist()]
+            joints = range(len(rows))
+        else:
+            joints = list(joints)
+            rows = [None] * len(rotations)
+            for j, q in zip(joints, rotations[joints].tolist()):
+                rows[j] = tuple(q)
+        locations = None
+        if translations is not None:
+            locations = dict(zip(joints, (tuple(v) for v in np.asarray(translations, dtype=float)[joints].tolist())))
+        return cls(skeleton, rows, locations)
+
+    def world(self, j):
+        """(position, rotation) of joint j in armature space, float tuples."""
+        w = self._world.get(j)
+        if w is not None:
+            return w
+        parents, rest_t, rest_r, _below = self._floats
+        rr = rest_r[j]
+        aw, ax, ay, az = rr
+        bw, bx, by, bz = self.rotations[j]
+        n = math.sqrt(bw * bw + bx * bx + by * by + bz * bz)
+        bw, bx, by, bz = bw / n, bx / n, by / n, bz / n
+        # the local frame: rest rotation times the pose's (quat.multiply_tuple, inlined)
+        lw = aw * bw - ax * bx - ay * by - az * bz
+        lx = aw * bx + ax * bw + ay * bz - az * by
+        ly = aw * by - ax * bz + ay * bw + az * bx
+        lz = aw * bz + ax * by - ay * bx + az * bw
+        t = rest_t[j]
+        location = self.locations.get(j)
+        if location is not None:
+            o = quat.rotate_tuple(rr, location)
+            t = (t[0] + o[0], t[1] + o[1], t[2] + o[2])
+        p = parents[j]
+        if p < 0:
+            w = (t, (lw, lx, ly, lz))
+        else:
+            (px, py, pz), (w_, x, y, z) = self.world(p)
+            # the offset turned by the parent (quat.rotate_tuple) and the frames chained
+            vx, vy, vz = t
+            tx = 2.0 * (y * vz - z * vy)
+            ty = 2.0 * (z * vx - x * vz)
+            tz = 2.0 * (x * vy - y * vx)
+            w = ((px + (vx + w_ * tx + (y * tz - z * ty)), py + (vy + w_ * ty + (z * tx - x * tz)),
+                  pz + (vz + w_ * tz + (x * ty - y * tx))),
+                 (w_ * lw - x * lx - y * ly - z * lz, w_ * lx + x * lw + y * lz - z * ly,
+                  w_ * ly - x * lz + y * lw + z * lx, w_ * lz + x * ly - y * lx + z * lw))
+        self._world[j] = w
+        return w
+
+    def moved(self, j, transform=None):
+        """Joint j's rotation (or location) changed: forget the transforms of j and below.
+        `transform`: j's new (position, rotation) when the caller has it already."""
+        world = self._world
+        if world:
+            below = self._floats[3][j]
+            for k in [k for k in world if k in below]:
+                del world[k]
+        if transform is not None:
+            world[j] = transform
+
+    def array(self):
+        """The rotations as a (J, 4) array."""
+        return np.fromiter(itertools.chain.from_iterable(self.rotations), float, 4 * len(self.rotations)).reshape(-1, 4)
 
 
 def compose_matrices(positions, rotations):

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import quat
 from .errors import SolverError
-from .skeleton import Skeleton
+from .skeleton import FloatPose, Skeleton
 
 
 
@@ -35,6 +35,8 @@ class SpineChain:
     share: float = 1.0
     _joints: np.ndarray = field(init=False, repr=False)
     _fast: tuple = field(init=False, repr=False)
+    _head_parent: int = field(init=False, repr=False)
+    _head_rest: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
         sk = self.skeleton
@@ -65,6 +67,8 @@ class SpineChain:
             tuple(tuple(float(c) for c in sk.rest_rotations[j]) for j in joints),
             frozenset(spine) | {head},
         ))
+        object.__setattr__(self, "_head_parent", int(sk.parents[head]))
+        object.__setattr__(self, "_head_rest", tuple(float(c) for c in sk.rest_rotations[head]))
 
     @classmethod
     def from_bone_map(cls, skeleton, bone_map, include_neck=True, share=1.0):
@@ -134,29 +138,42 @@ def distribute_spine(chain, rotations, head_rotation, translations=None):
 
 
 def _distribute_spine_single(chain, rotations, head_rotation):
-    """distribute_spine for one pose on float tuples (the live path): the same math."""
-    mul, conj, norm = quat.multiply_tuple, quat.conjugate_tuple, quat.normalize_tuple
+    """distribute_spine for one pose on float tuples: the same math (`distribute_spine_floats`)."""
+    pose = FloatPose.from_arrays(chain.skeleton, rotations, joints=chain._fast[0])
+    distribute_spine_floats(chain, pose, head_rotation)
+    out = np.array(rotations)
+    touched = list(chain.spine) + [chain.head]
+    out[touched] = [pose.rotations[j] for j in touched]
+    return out
+
+
+def distribute_spine_floats(chain, pose, head_rotation):
+    """`distribute_spine` of one `skeleton.FloatPose` in place (the live path); head_rotation:
+    a unit (w, x, y, z) tuple."""
+    mul, cmul, conj, norm = quat.multiply_tuple, quat.conjugate_multiply_tuple, quat.conjugate_tuple, quat.normalize_tuple
     joints, parents, rest_r, reset = chain._fast
-    local = rotations[list(joints)].tolist()
+    local = pose.rotations
     world = {}
     for k, j in enumerate(joints):
-        q = rest_r[k] if j in reset else mul(rest_r[k], norm(local[k]))
+        q = rest_r[k] if j in reset else mul(rest_r[k], norm(local[j]))
         p = parents[k]
         world[j] = q if p < 0 else mul(world[p], q)
     target = head_rotation
     delta = mul(target, conj(world[chain.head]))
     step = quat.power_tuple(delta, chain.share / len(chain.spine))
-    out = np.array(rotations)
     for j in chain.spine:
         frame = world[j]
-        out[j] = norm(mul(conj(frame), mul(step, frame)))
-    parent = int(chain.skeleton.parents[chain.head])
-    parent_rot = mul(quat.power_tuple(delta, chain.share), world[parent])
-    head_frame = mul(parent_rot, rest_r[joints.index(chain.head)])
-    out[chain.head] = norm(mul(conj(head_frame), target))
-    # keep each bone on the hemisphere of the pose it replaces (no sign flips frame to frame)
-    touched = list(chain.spine) + [chain.head]
-    for j, new, old in zip(touched, out[touched].tolist(), rotations[touched].tolist()):
-        if new[0] * old[0] + new[1] * old[1] + new[2] * old[2] + new[3] * old[3] < 0.0:
-            out[j] = [-c for c in new]
-    return out
+        _store(local, j, norm(cmul(frame, mul(step, frame))))
+    parent_rot = mul(quat.power_tuple(delta, chain.share), world[chain._head_parent])
+    head_frame = mul(parent_rot, chain._head_rest)
+    # each bone on the hemisphere of the pose it replaces (no sign flips frame to frame)
+    _store(local, chain.head, norm(cmul(head_frame, target)))
+    pose.moved(chain.spine[0])
+
+
+def _store(local, joint, q):
+    """local[joint] = q, on the hemisphere of what it replaces."""
+    old = local[joint]
+    if q[0] * old[0] + q[1] * old[1] + q[2] * old[2] + q[3] * old[3] < 0.0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    local[joint] = q

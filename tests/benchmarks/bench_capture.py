@@ -62,13 +62,17 @@ def bench_live(m, obj, take):
         elif s.kind is scalar_kind and s.channel == "glove.R":
             glove = s.data
     ordered = [frames[t] for t in sorted(frames) if len(frames[t][0]) == 4 and frames[t][1] is not None]
-    times = []
+    times, mapped, written = [], [], []
     for k, (poses, curls) in enumerate(ordered[:4000]):
         start = time.perf_counter()
         pose = mapping.map_live(poses, {}, {"glove.R": curls})
+        middle = time.perf_counter()
         bridge.write_pose(obj, pose.rotations, pose.translations)
-        times.append((time.perf_counter() - start) * 1e3)
-    times = times[200:]  # warm-up
+        end = time.perf_counter()
+        times.append((end - start) * 1e3)
+        mapped.append((middle - start) * 1e3)
+        written.append((end - middle) * 1e3)
+    times, mapped, written = times[200:], mapped[200:], written[200:]  # warm-up
     depsgraph = []
     view_layer = __import__("bpy").context.view_layer
     for poses, curls in ordered[:300]:
@@ -80,6 +84,8 @@ def bench_live(m, obj, take):
     return {
         "mapping_ms_median": statistics.median(times),
         "mapping_ms_p95": _percentile(times, 95),
+        "mapping_map_ms_median": statistics.median(mapped),         # of which the mapping ...
+        "mapping_pose_write_ms_median": statistics.median(written),  # ... and the pose write
         "mapping_frames": len(times),
         "mapping_with_depsgraph_update_ms_median": statistics.median(depsgraph),
     }, calibration, ordered
@@ -226,6 +232,8 @@ def main():
         ("live mapping + pose write, 4 trackers + glove (median)", f"{results['mapping_ms_median']:.3f} ms",
          "<= 0.5 ms"),
         ("  p95", f"{results['mapping_ms_p95']:.3f} ms", ""),
+        ("  of which the mapping (map_live) / the pose write (median)",
+         f"{results['mapping_map_ms_median']:.3f} / {results['mapping_pose_write_ms_median']:.3f} ms", ""),
         ("  with a depsgraph update (median)", f"{results['mapping_with_depsgraph_update_ms_median']:.3f} ms", ""),
         ("recording: per sample, first minute", f"{results['record_sample_us_early']:.2f} us", "flat"),
         ("recording: per sample, last minute", f"{results['record_sample_us_late']:.2f} us", "flat"),
