@@ -14,6 +14,8 @@ from ..solver.errors import SolverError
 
 #: the largest value a float property of Blender holds
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: ... squared: a sum of squares at most this has every value within it (one reduction)
+_FLOAT32_MAX_SQUARED = _FLOAT32_MAX * _FLOAT32_MAX
 
 
 class RigError(SolverError):
@@ -76,6 +78,7 @@ class RigBridge:
         self._other_mode = [k for k, pb in enumerate(armature_object.pose.bones)
                             if pb.rotation_mode != "QUATERNION"]
         self.warnings = self._unsupported(armature_object)
+        self._write_buffers = None  # (rotations, locations) float32 in pose.bones order, made on the first write
 
     @staticmethod
     def _unsupported(armature_object):
@@ -141,31 +144,35 @@ class RigBridge:
         if locations is not None:
             locations = np.asarray(locations, dtype=np.float64)
             self._refuse_non_finite(locations, "location")
-        q = np.empty((self._n, 4), dtype=np.float32)
+        # Blender's order and type, in buffers kept from frame to frame (foreach_set copies them)
+        buffers = self._write_buffers
+        if buffers is None:
+            buffers = self._write_buffers = (np.empty((self._n, 4), dtype=np.float32),
+                                             np.empty((self._n, 3), dtype=np.float32))
+        q, loc = buffers
         q[self._to_pose] = rotations
         pose_bones.foreach_set("rotation_quaternion", q.ravel())
         if locations is not None:
-            loc = np.empty((self._n, 3), dtype=np.float32)
-            loc[self._to_pose] = np.asarray(locations, dtype=np.float64)
+            loc[self._to_pose] = locations
             pose_bones.foreach_set("location", loc.ravel())
-        other = self._other_mode if changed is None else self._other_mode_among(changed)
-        for k in other:
-            _set_rotation_in_mode(pose_bones[k], q[k])
+        if self._other_mode:
+            other = self._other_mode if changed is None else self._other_mode_among(changed)
+            for k in other:
+                _set_rotation_in_mode(pose_bones[k], q[k])
         # foreach_set bypasses RNA updates: tag the object once so the depsgraph re-evaluates
-        # the pose (one tag per write, not one per bone).
-        armature_object.update_tag()
-
-    def row_writer(self, rows, rotations, locations):
-        """A `RowWriter` that writes the bones `rows` (solver indices) and keeps every other
-        bone at `rotations` / `locations` (the whole pose, solver order, (J, 4) / (J, 3))."""
-        return RowWriter(self, rows, rotations, locations)
+        # the pose (one tag per write, not one per bone) -- the tag Blender's own pose edits
+        # give (ID_RECALC_GEOMETRY), without the whole-object tag's cost
+        armature_object.update_tag(refresh={"DATA"})
 
     def _refuse_non_finite(self, values, what, rows=None):
         """RigError naming the bone and the frame when a value to write is NaN, infinite or
         beyond Blender's float32 (it would become infinite there, and every evaluation after
         would carry it). `rows`: the solver indices of `values`' rows (default: all bones)."""
+        flat = values.ravel()
+        if np.dot(flat, flat) <= _FLOAT32_MAX_SQUARED:  # the common case in one reduction; False for NaN
+            return
         magnitude = np.abs(values)
-        if magnitude.max() <= _FLOAT32_MAX:  # the common case in one reduction; False for NaN
+        if magnitude.max() <= _FLOAT32_MAX:  # large, but every value fits
             return
         import bpy
 
@@ -179,7 +186,7 @@ class RigBridge:
         """pose.bones indices of the bones in another rotation mode among solver indices `changed`."""
         key = tuple(changed)
         cached = getattr(self, "_other_cache", None)
-        if cached is None or cached[0] != key:
+        if cached is None or (cached[0] is not key and cached[0] != key):
             wanted = {int(self._to_pose[j]) for j in key}
             cached = self._other_cache = (key, [k for k in self._other_mode if k in wanted])
         return cached[1]
@@ -187,74 +194,6 @@ class RigBridge:
     def pose_matrices(self, armature_object):
         """Blender's evaluated armature-space `PoseBone.matrix` (J, 4, 4), solver order."""
         return _matrices(armature_object.pose.bones, "matrix")[self._to_pose]
-
-
-class RowWriter:
-    """Writes a few bones of a large armature every frame (a rig's controls) in bulk.
-
-    `foreach_set` writes every bone, so the whole pose lives here in Blender's own order and
-    type (float32, `pose.bones` order): a frame updates the rows of its bones and sets the
-    arrays whole -- what `RigBridge.write_pose` writes, without building and converting the
-    whole pose each frame. The other bones get the pose the writer was made with.
-    """
-
-    def __init__(self, bridge, rows, rotations, locations):
-        self.bridge = bridge
-        self.rows = np.asarray(rows, dtype=np.int64)
-        rotations = np.asarray(rotations, dtype=np.float64)
-        locations = np.asarray(locations, dtype=np.float64)
-        bridge._refuse_non_finite(rotations, "rotation")
-        bridge._refuse_non_finite(locations, "location")
-        n = bridge._n
-        self._rotations = np.empty((n, 4), dtype=np.float32)
-        self._locations = np.empty((n, 3), dtype=np.float32)
-        self._rotations[bridge._to_pose] = rotations
-        self._locations[bridge._to_pose] = locations
-        self._pose_rows = bridge._to_pose[self.rows]
-        self._flat_rotations, self._flat_locations = self._rotations.ravel(), self._locations.ravel()
-        self._other_mode = bridge._other_mode_among(self.rows)
-        self._eulers = None  # the bones' Euler rotations (pose order), once one of `rows` keeps an Euler mode
-        self._euler_modes = ()
-        self._axis_angle = ()
-
-    def _euler_bones(self, pose_bones):
-        """Split the rows in another rotation mode into Euler ones (written in one bulk set of
-        every bone's Euler rotation, as they hold it) and axis-angle ones (one by one)."""
-        modes = [(k, pose_bones[k].rotation_mode) for k in self._other_mode]
-        self._euler_modes = tuple((k, mode) for k, mode in modes if mode != "AXIS_ANGLE")
-        self._axis_angle = tuple(k for k, mode in modes if mode == "AXIS_ANGLE")
-        self._eulers = np.empty(self.bridge._n * 3, dtype=np.float32)
-        pose_bones.foreach_get("rotation_euler", self._eulers)
-
-    def write(self, armature_object, rotations, locations):
-        """The bones' rotations (R, 4) and locations (R, 3) (the order of `rows`) onto the armature."""
-        bridge = self.bridge
-        pose_bones = armature_object.pose.bones
-        if len(pose_bones) != bridge._n:
-            raise RigError(f"the bones of '{armature_object.name}' changed ({len(pose_bones)} bones, the pose is "
-                           f"for {bridge._n}): not written")
-        bridge._refuse_non_finite(rotations, "rotation", self.rows)
-        bridge._refuse_non_finite(locations, "location", self.rows)
-        self._rotations[self._pose_rows] = rotations
-        self._locations[self._pose_rows] = locations
-        pose_bones.foreach_set("rotation_quaternion", self._flat_rotations)
-        pose_bones.foreach_set("location", self._flat_locations)
-        if self._other_mode:
-            if self._eulers is None:
-                self._euler_bones(pose_bones)
-            if self._euler_modes:
-                from mathutils import Euler, Quaternion
-
-                eulers = self._eulers
-                for k, mode in self._euler_modes:  # as `_set_rotation_in_mode`: the Euler nearest the one held
-                    held = Euler(eulers[3 * k:3 * k + 3], mode)
-                    eulers[3 * k:3 * k + 3] = Quaternion(self._rotations[k]).to_euler(mode, held)
-                pose_bones.foreach_set("rotation_euler", eulers)
-            for k in self._axis_angle:
-                _set_rotation_in_mode(pose_bones[k], self._rotations[k])
-        # the tag Blender's own pose edits give (ID_RECALC_GEOMETRY): the pose re-evaluates,
-        # without the whole-object tag's cost
-        armature_object.update_tag(refresh={"DATA"})
 
 
 def _set_rotation_in_mode(pose_bone, q):

@@ -24,22 +24,24 @@ the depsgraph). A rig whose chain holds another constraint is refused with its n
 (`RigifyError`), and the stream falls back to telling the user (bone map detection says so).
 
 The live path pays for this once: at construction the placement is compiled
-(`_PlacementPlan`) into a few vectorised steps over all the bones at one depth of the
-dependency graph (chains of bones kept at their basis folded into one constant), and each
-frame writes only the controls' rows (`rig.RowWriter`).
+(`_PlacementPlan`): every bone folded symbolically onto a few primary rotations, so a frame
+is two matmuls for every control's channels around a handful of quaternions on float tuples
+(the spine's forward kinematics, the shared twist, the slerps and stretches between the
+controls); `_ControlWriter` then writes only what moves, one `foreach_set` per property.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from ..solver import quat
 from ..solver.body import FINGERS, PHALANGES, SIDES
 from . import actions, anim, rig_profiles
-from .rig import RigError
+from .rig import RigError, _set_rotation_in_mode
 from .rig_targets import CaptureRig
-from .role_skeleton import CONJUGATE as _CONJUGATE, between_vectors as _between_vectors, mul as _mul, \
-    rotate as _rotate, slerp as _slerp
+from .role_skeleton import between_vectors as _between_vectors, mul as _mul, rotate as _rotate
 
 #: the custom property of Rigify's limb switch: 1.0 = FK, 0.0 = IK
 IK_FK = "IK_FK"
@@ -206,7 +208,7 @@ class RigifyControlRig(CaptureRig):
                           if obj.pose.bones.get(switch.format(s=side)) is not None]
         self._switch_before = {}
         self._placement = _PlacementPlan(self)
-        self._writer = None  # the rig's RowWriter, made at the first frame
+        self._writer = None  # the `_ControlWriter`, made at the first frame
 
     def _add_model(self, obj, name):
         """Models of a bone and its ancestors (and their constraint targets), up to a known bone."""
@@ -257,11 +259,10 @@ class RigifyControlRig(CaptureRig):
     def write_pose(self, obj, rotations, translations):
         """One solved frame onto the controls, in bulk: only the controls' rows change (every
         other bone is written as it was held when this was built, as a whole-pose write would)."""
-        control_rot, control_loc = self._placement.evaluate(np.asarray(rotations, dtype=float),
-                                                            np.asarray(translations, dtype=float))
         if self._writer is None:
-            self._writer = self.rig.row_writer(self._placement.channel_rows, self._held_rot, self._held_loc)
-        self._writer.write(obj, control_rot, control_loc)
+            self._writer = _ControlWriter(obj, self.rig, self._placement, self._held_rot, self._held_loc)
+        self._writer.write(obj, *self._placement.solve(np.asarray(rotations, dtype=float),
+                                                       np.asarray(translations, dtype=float)))
 
     def write_action(self, obj, rotations, translations, frames, *, name, param_frame=None, metadata=None):
         """A take as one Action keying the controls (and the arms' switch at FK); returns it."""
@@ -318,294 +319,527 @@ class RigifyControlRig(CaptureRig):
                 rest_rel_pos + quat.rotate(rest_rel_rot, self._held_loc[i]))
 
 
-# -- the placement, compiled ---------------------------------------------------------------
+class _ControlWriter:
+    """Writes the controls' channels every frame in bulk: one `foreach_set` per property of
+    the whole pose, kept here in Blender's order and type (float32, `pose.bones` order), of
+    which a frame updates only what moves -- the posed controls' rotations and the located
+    ones' locations. Every other bone keeps the pose it was held at when the capture rig was
+    built (the resting controls theirs, set once). Controls in an Euler mode get the Euler
+    nearest the one they hold (one bulk set of every bone's Euler rotation), axis-angle
+    ones one by one."""
 
-def _levels_of(depth):
-    """{level: [keys]} of a {key: level} map, in level order."""
-    levels = {}
-    for key, level in depth.items():
-        levels.setdefault(level, []).append(key)
-    return [levels[d] for d in sorted(levels)]
+    def __init__(self, obj, bridge, placement, held_rot, held_loc):
+        self.bridge = bridge
+        pose_bones = obj.pose.bones
+        self._n = len(pose_bones)
+        pose_index = {pb.name: k for k, pb in enumerate(pose_bones)}
+        names = bridge.skeleton.names
+        to_pose = np.array([pose_index[name] for name in names], dtype=np.int64)
+        bridge._refuse_non_finite(held_rot, "rotation")
+        bridge._refuse_non_finite(held_loc, "location")
+        self._rotations = np.empty((self._n, 4), dtype=np.float32)
+        self._locations = np.empty((self._n, 3), dtype=np.float32)
+        self._rotations[to_pose] = held_rot
+        self._locations[to_pose] = held_loc
+        rows = placement.channel_rows
+        self.rows = rows[:placement.n_posed]
+        self._rotations[to_pose[rows[placement.n_posed:]]] = quat.IDENTITY  # the resting controls
+        self._locations[to_pose[rows]] = 0.0  # every control but the located ones sits at its rest offset
+        self._rotation_rows = to_pose[self.rows]
+        self._located_rows = self.rows[placement.located]
+        self._location_rows = to_pose[self._located_rows]
+        self._flat_rotations, self._flat_locations = self._rotations.ravel(), self._locations.ravel()
+        modes = [pose_bones[int(k)].rotation_mode for k in to_pose[rows]]
+        euler = [c for c, mode in enumerate(modes) if mode not in ("QUATERNION", "AXIS_ANGLE")]
+        self._axis_angle = [(c, int(to_pose[rows[c]])) for c, mode in enumerate(modes) if mode == "AXIS_ANGLE"]
+        self._eulers = None
+        if euler:
+            from mathutils import Euler
+
+            self._eulers = np.empty((self._n, 3), dtype=np.float32)
+            pose_bones.foreach_get("rotation_euler", self._eulers.ravel())
+            self._euler_rows = to_pose[rows[euler]]
+            self._euler_channels = np.array([c for c in euler if c < placement.n_posed], dtype=np.int64)
+            self._euler_moving = list(range(len(self._euler_channels)))  # the posed ones come first
+            self._euler_held = [Euler(self._eulers[k].tolist(), modes[c]) for c, k in zip(euler, self._euler_rows)]
+            self._euler_modes = [modes[c] for c in euler]
+            # the resting ones (last among the rows) once: their rotation never changes
+            resting = [i for i, c in enumerate(euler) if c >= placement.n_posed]
+            self._write_eulers(resting, [quat.IDENTITY] * len(resting))
+
+    def _write_eulers(self, indices, rotations):
+        """The Euler rotations nearest the ones held of the Euler controls `indices` (of
+        quaternions `rotations`) into the bulk array."""
+        from mathutils import Quaternion
+
+        held, modes = self._euler_held, self._euler_modes
+        for i, q in zip(indices, rotations):
+            held[i] = Quaternion(q).to_euler(modes[i], held[i])
+        if len(indices):
+            self._eulers[self._euler_rows[list(indices)]] = [held[i][:] for i in indices]
+
+    def write(self, obj, rotations, located_locations):
+        """The posed controls' rotations (R, 4) and the located ones' locations (L, 3) onto `obj`."""
+        pose_bones = obj.pose.bones
+        if len(pose_bones) != self._n:
+            raise RigError(f"the bones of '{obj.name}' changed ({len(pose_bones)} bones, the pose is for "
+                           f"{self._n}): not written")
+        self.bridge._refuse_non_finite(rotations, "rotation", self.rows)
+        self.bridge._refuse_non_finite(located_locations, "location", self._located_rows)
+        self._rotations[self._rotation_rows] = rotations
+        self._locations[self._location_rows] = located_locations
+        pose_bones.foreach_set("rotation_quaternion", self._flat_rotations)
+        pose_bones.foreach_set("location", self._flat_locations)
+        if self._eulers is not None:
+            self._write_eulers(self._euler_moving, rotations[self._euler_channels].tolist())
+            pose_bones.foreach_set("rotation_euler", self._eulers.ravel())
+        for c, k in self._axis_angle:
+            _set_rotation_in_mode(pose_bones[k], self._rotations[k])
+        # the tag Blender's own pose edits give (ID_RECALC_GEOMETRY): the pose re-evaluates
+        obj.update_tag(refresh={"DATA"})
+
+
+# -- the placement, compiled ---------------------------------------------------------------
+#
+# Every bone the controls need is written symbolically at construction: its world rotation
+# as a primary rotation times a constant (Q = Q̂[slot] * c), its head as role heads and
+# primary rotations of constant vectors (P = Σ w P̂[joint] + Σ R(Q̂[slot]) v). The primary
+# rotations ("slots") are the identity, the role bones' local rotations L and world
+# rotations W, the shared twist and the few constraints that are no products with
+# constants (slerps, stretches, local blends): a chain of bones of any length between two
+# of them costs nothing per frame. A control's rotation channel is bilinear in two slots,
+# so all of them are one outer product and one matmul; where the two are a role bone's
+# world and its role parent's, the pair is that bone's local rotation, so the role tree's
+# forward kinematics is needed only for the few bones the rest reads (the spine). That
+# rest -- a handful of quaternions through slerps and stretches -- runs on float tuples
+# (`_Middle`), where numpy's per-call cost would be ten times the arithmetic.
+
+_BASIS = np.eye(4)
+_IDENTITY_ROT = (0, quat.IDENTITY)
+_NOWHERE = ({}, {})
+
+
+#: [4i + j]: conj(e_i) * e_j, so conj(a) * b == (a ⊗ b).ravel() @ it (products are bilinear)
+_CONJUGATE_PRODUCT = np.array([quat.multiply(quat.conjugate(a), b) for a in _BASIS for b in _BASIS])
+#: [4i + j, m]: the vector part of conj(e_i) * (0, e_m) * e_j, so R(conj(q)) d == Σ q_i q_j d_m [4i + j, m]
+_SANDWICH = np.array([[quat.multiply(quat.multiply(quat.conjugate(a), np.concatenate(([0.0], e))), b)[1:]
+                       for e in np.eye(3)] for a in _BASIS for b in _BASIS])
+
+
+def _outer(a, b):
+    """(..., k, 1, 16) a ⊗ b of (..., k, 4) arrays, ready for a (k, 16, n) matmul."""
+    products = a[..., :, None] * b[..., None, :]
+    return products.reshape(products.shape[:-2] + (1, 16))
+
+
+def _then(rot, pos, cq, cp):
+    """(rotation, position) of a bone at (cq, cp) in the frame of the world (rot, pos);
+    rotation None without cq."""
+    slot, c = rot
+    terms = dict(pos[1])
+    terms[slot] = terms.get(slot, 0.0) + quat.rotate(c, cp)
+    return (None if cq is None else (slot, quat.multiply(c, cq))), (pos[0], terms)
+
+
+def _blend(*weighted):
+    """Σ w · position of [(w, position)], one position expression."""
+    lin, terms = {}, {}
+    for w, (pos_lin, pos_terms) in weighted:
+        for key, value in pos_lin.items():
+            lin[key] = lin.get(key, 0.0) + w * value
+        for key, value in pos_terms.items():
+            terms[key] = terms.get(key, 0.0) + w * np.asarray(value, dtype=float)
+    return lin, terms
+
+
+# -- one frame's few quaternions on float tuples: the math of role_skeleton's array versions
+
+_mul_t, _conj_t, _rotate_t, _normalize_t = quat.multiply_tuple, quat.conjugate_tuple, quat.rotate_tuple, \
+    quat.normalize_tuple
+
+
+def _slerp_t(a, b, t):
+    """`role_skeleton.slerp` of two tuples (the shorter arc)."""
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    if d < 0.0:
+        b = (-b[0], -b[1], -b[2], -b[3])
+    theta = math.acos(min(abs(d), 1.0))
+    sin_theta = math.sin(theta)
+    if sin_theta < 1e-9:
+        wa, wb = 1.0 - t, t
+    else:
+        wa, wb = math.sin((1.0 - t) * theta) / sin_theta, math.sin(t * theta) / sin_theta
+    return _normalize_t((wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]))
+
+
+def _between_t(a, b):
+    """`role_skeleton.between_vectors` of two 3-tuples."""
+    la, lb = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]), math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    if not (la > 0.0 and lb > 0.0):  # no direction: NaN, which the write refuses naming the bone
+        return (math.nan,) * 4
+    a, b = (a[0] / la, a[1] / la, a[2] / la), (b[0] / lb, b[1] / lb, b[2] / lb)
+    d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if d < -1.0 + 1e-12:
+        return tuple(quat.between_vectors(np.array(a), np.array(b)).tolist())
+    return _normalize_t((1.0 + d, a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+
+
+_Y_T = (0.0, 1.0, 0.0)
+
+
+def _stretched_t(rot, direction, kind):
+    """`_stretched` of one rotation tuple and direction."""
+    if kind == "stretch_SWING_Y":
+        return _mul_t(_between_t(_rotate_t(rot, _Y_T), direction), rot)
+    return tuple(_stretched(np.array([rot]), np.array([direction]), kind)[0].tolist())
+
+
+class _Middle:
+    """The part of the placement on float tuples, one frame at a time: the world rotations
+    and heads of the role bones anything reads, the shared twist, then the constraints in
+    dependency order. Reads slots `reads` (local rotations) and writes slots `writes`."""
+
+    def __init__(self, fk, heads, twists, constraints, writes, offsets):
+        self.fk = fk                    # [(W slot, parent's W slot or None, L slot)], parents first
+        self.heads = heads              # [(joint, parent joint or None, parent's W slot, M rows, c)]
+        self.twists = twists            # [(first's W slot, joint, axis, proximal, [(slot, swing only)],
+        #                                   [(slot, next's W slot, share, offset)])]
+        self.constraints = constraints  # [(kind, out slot, weight, [(slot, c)], position or None)]
+        self.writes = writes
+        self.offsets = offsets          # the located controls' heads less their parents': positions
+        self.reads = sorted({l for _w, _p, l in fk})
+        self.head_joints = [h[0] for h in heads]
+        self.twist_joints = [t[1] for t in twists]
+
+    def __call__(self, locals_, rotations, translations, n_slots):
+        """(the written slots' values, the offsets) from one frame's lists of the local
+        rotations read, the twisting joints' solved rotations and the heads' translations."""
+        vals = [None] * n_slots
+        vals[0] = (1.0, 0.0, 0.0, 0.0)
+        for slot, value in zip(self.reads, locals_):
+            vals[slot] = tuple(value)
+        for slot, parent, local in self.fk:
+            vals[slot] = vals[local] if parent is None else _mul_t(vals[parent], vals[local])
+        heads = {}
+        for (joint, parent, parent_slot, m, c), t in zip(self.heads, translations):
+            local = (c[0] + m[0][0] * t[0] + m[0][1] * t[1] + m[0][2] * t[2],
+                     c[1] + m[1][0] * t[0] + m[1][1] * t[1] + m[1][2] * t[2],
+                     c[2] + m[2][0] * t[0] + m[2][1] * t[1] + m[2][2] * t[2])
+            if parent is None:
+                heads[joint] = local
+            else:
+                above, turned = heads[parent], _rotate_t(vals[parent_slot], local)
+                heads[joint] = (above[0] + turned[0], above[1] + turned[1], above[2] + turned[2])
+        for (first, _joint, axis, proximal, firsts, bones), q in zip(self.twists, rotations):
+            world = vals[first]
+            top = _mul_t(world, _conj_t(quat.twist_tuple(q, axis))) if proximal else world
+            for slot, swing_only in firsts:
+                vals[slot] = top if swing_only else world
+            limb = _rotate_t(top, axis)
+            for slot, next_slot, share, offset in bones:
+                blend = _slerp_t(top, vals[next_slot], share)
+                vals[slot] = _mul_t(_mul_t(_between_t(_rotate_t(blend, axis), limb), blend), offset)
+        for kind, slot, weight, rots, position in self.constraints:
+            x = [_mul_t(vals[s], c) for s, c in rots]
+            if kind == "slerp":
+                vals[slot] = _slerp_t(x[0], x[1], weight)
+            elif kind == "local":  # its basis blended toward the target's: frame * slerp(own, basis)
+                frame, target_frame, own, target = x
+                basis = _normalize_t(_mul_t(_conj_t(target_frame), target))
+                vals[slot] = _mul_t(frame, _slerp_t(_mul_t(_conj_t(frame), own), basis, weight))
+            else:
+                vals[slot] = _stretched_t(x[0], self._place(position, vals, heads), kind)
+        return [vals[s] for s in self.writes], [self._place(p, vals, heads) for p in self.offsets]
+
+    @staticmethod
+    def _place(position, vals, heads):
+        (x, y, z), lin, terms = position
+        for joint, w in lin:
+            h = heads[joint]
+            x, y, z = x + w * h[0], y + w * h[1], z + w * h[2]
+        for slot, v in terms:
+            r = _rotate_t(vals[slot], v)
+            x, y, z = x + r[0], y + r[1], z + r[2]
+        return x, y, z
 
 
 class _PlacementPlan:
-    """The control placement of one `RigifyControlRig`, compiled once (at construction) into
-    a flat list of vectorised steps over an array of bone worlds.
+    """The control placement of one `RigifyControlRig`, compiled once (at construction).
 
-    Rows: the rig's bones (its solver order), then the shared-twist copies of the DEF bones
-    the spine tweaks take, then one identity row (the parent of a root). Per frame (or per
-    batch): forward kinematics of the role tree, level by level, into the role bones' rows;
-    the shared twist; then the controls' and the modelled bones' worlds, grouped by their
-    depth in the dependency graph so every group is one product (`_mul`, `_rotate`) over
-    all its bones; then every control's local channels in one pass. The same numbers as
-    placing each bone on its own, in the same order of products, so the signs of the
-    rotations are the same too."""
+    Per frame (or per batch): the role bones' local rotations in one matmul; the tuple part
+    (`_Middle`); then every control's rotation channel in one bilinear matmul and the located
+    ones' locations in another. The same numbers as placing each bone on its own to
+    rounding (1e-15), with the same signs: every quaternion is the same product of the
+    same factors."""
 
     def __init__(self, capture):
         rig_sk, sk = capture.rig.skeleton, capture.skeleton
         names, parents = rig_sk.names, rig_sk.parents
         index = capture._index
-        n = len(names)
+        n = self._n_joints = len(sk.names)
+        role_joint = {bone: j for j, bone in enumerate(sk.names)}
+        # slots: 0 the identity, 1 + j role joint j's local rotation, 1 + n + j its world one,
+        # then the shared twist, then the constraints
         shared_bones = sorted(set(capture._shared_first) | {b for _f, chain in capture._shared_chains for b in chain})
-        shared_row = {bone: n + k for k, bone in enumerate(shared_bones)}
-        self.identity_row = identity = n + len(shared_bones)
-        self.n_rows = identity + 1
-        rows_of_known = {bone: index[bone] for bone in sk.names}
+        shared_slot = {bone: 1 + 2 * n + k for k, bone in enumerate(shared_bones)}
+        constraints = []
+        slots = [1 + 2 * n + len(shared_bones)]
 
-        # -- the role tree's forward kinematics, into the role bones' rows
-        self._role_rows = np.array([index[b] for b in sk.names])
-        self._rest_rot, self._rest_t = sk.rest_rotations, sk.rest_translations
-        self._inverse_scale = 1.0 / capture._space_scale
-        self._unturn = capture._unturn
-        self._fk_roots = np.flatnonzero(sk.parents < 0)
-        # pointer jumping: each round composes every joint onto the chain above it that far,
-        # so the tree's depth costs log2(depth) rounds, not one per level
-        self._fk_rounds = []
-        above = np.asarray(sk.parents, dtype=np.int64).copy()
-        while (above >= 0).any():
-            joints = np.flatnonzero(above >= 0)
-            self._fk_rounds.append((joints, above[joints]))
-            above = np.where(above >= 0, above[np.maximum(above, 0)], -1)
-            above[self._fk_roots] = -1
+        def role(bone):
+            j = role_joint[bone]
+            return (1 + n + j, quat.IDENTITY), ({j: 1.0}, {})
 
-        # -- the shared twist (the neck and its segment)
-        self._roles = capture.roles
-        self._shared_roles = tuple(sorted(capture._shared_first))
-        self._shared_sub = np.array([capture.roles.sub_index[b] for b in shared_bones], dtype=np.int64)
-        self._shared_out = np.array([shared_row[b] for b in shared_bones], dtype=np.int64)
-        first = [b for b in shared_bones if b in capture._shared_first]
-        self._shared_first_rows = np.array([shared_row[b] for b in first], dtype=np.int64)
-        self._shared_first_known = np.array([index[b] for b in first], dtype=np.int64)
+        def constrained(kind, rots, weight, pos=None):
+            """A new slot: `kind` of the rotation expressions `rots` (and position `pos`)."""
+            slot = slots[0]
+            slots[0] += 1
+            constraints.append((kind, slot, float(weight), rots, pos))
+            return slot, quat.IDENTITY
 
-        # -- every bone the controls need, symbolically: its rotation as (row a) * constant,
-        # its position as row b's plus row b's rotation of a constant, then its constraints
-        defs = {}      # row -> (a, q constant, b, p constant, [(kind, target row, weight, extra)])
-        channels = []  # (control row, parent row, rest relation rotation, position, located)
-        level = {identity: 0}
-        level.update({row: 0 for row in rows_of_known.values()})
-
-        rigid = {}  # row -> (anchor row, rotation, position): its world is the anchor's times a constant
-        alias = {}  # row -> the row whose world it copies whole
-
-        def define(i, a, cq, b, cp, steps=(), deps=()):
-            """Row i's definition, folded onto the rows its sources are rigidly fixed to (a chain
-            of bones kept at their basis is one constant), or an alias of the row it copies."""
-            if len(steps) == 1 and steps[0][0] == "transforms_whole":
-                alias[i] = steps[0][1]
-                return steps[0][1]
-            if a is not None and a in rigid:
-                anchor, rq, _rp = rigid[a]
-                a, cq = anchor, quat.multiply(rq, cq)
-            if b in rigid:
-                anchor, rq, rp = rigid[b]
-                b, cp = anchor, rp + quat.rotate(rq, cp)
-            defs[i] = (a, None if cq is None else np.asarray(cq, dtype=float), b, np.asarray(cp, dtype=float),
-                       list(steps))
-            if not steps and a == b:
-                rigid[i] = (a, defs[i][1], defs[i][3])
-            level[i] = 1 + max(level[d] for d in (a, b, *deps) if d is not None)
-            return i
-
-        def target_row(target, is_shared):
-            if is_shared and target in shared_row:
-                return visit_shared(target)
-            return rows_of_known[target]
+        shared = {}
 
         def visit_shared(bone):
-            row = shared_row[bone]
-            if row in level:
-                return row
-            if bone in capture._shared_first:
-                level[row] = 0  # its rotation and place are set with the shared twist
-                return row
-            parent = names[parents[index[bone]]]
-            parent_row = visit_shared(parent) if parent in shared_row else rows_of_known[parent]
-            _rel_rot, rel_pos = capture._rest_relation(index[bone], parents[index[bone]])
-            return define(row, None, None, parent_row, rel_pos)
+            if bone not in shared:
+                if bone in capture._shared_first:  # its rotation and place are set with the shared twist
+                    pos = ({role_joint[bone]: 1.0}, {})
+                else:
+                    i, parent = index[bone], int(parents[index[bone]])
+                    above = visit_shared(names[parent]) if names[parent] in shared_slot else role(names[parent])
+                    _rel_rot, rel_pos = capture._rest_relation(i, parent)
+                    pos = _then(*above, None, rel_pos)[1]
+                shared[bone] = ((shared_slot[bone], quat.IDENTITY), pos)
+            return shared[bone]
+
+        channels = []  # (control row, its parent's world, rest relation rotation and position, located, world)
+        done = {}
 
         def visit(name):
-            if name in rows_of_known and name not in capture._plan:
-                return rows_of_known[name]
+            if name in role_joint and name not in capture._plan:
+                return role(name)
             if name not in index:
                 raise RigifyError(f"'{name}' is needed to place the controls and nothing models it")
+            if name in done:
+                return done[name]
             i = index[name]
-            if i in alias:
-                return alias[i]
-            if i in level:
-                return i
             parent = int(parents[i])
+            above = visit(names[parent]) if parent >= 0 else (_IDENTITY_ROT, _NOWHERE)
             if name in capture._plan:
                 target, located, is_shared = capture._plan[name]
-                parent_row = visit(names[parent]) if parent >= 0 else identity
                 rr_rot, rr_pos = capture._rest_relation(i, parent)
                 if target is None:
-                    return define(i, parent_row, rr_rot, parent_row, rr_pos)
-                t_row = target_row(target, is_shared)
+                    done[name] = _then(*above, rr_rot, rr_pos)
+                    return done[name]
+                aim = visit_shared(target) if is_shared and target in shared_slot else role(target)
                 off_rot, off_pos = capture._offset(i, index[target])
-                channels.append((i, parent_row, rr_rot, rr_pos, located))
-                if located:
-                    return define(i, t_row, off_rot, t_row, off_pos)
-                return define(i, t_row, off_rot, parent_row, rr_pos)
+                rot, pos = _then(*aim, off_rot, off_pos)
+                if not located:
+                    pos = _then(*above, None, rr_pos)[1]
+                done[name] = rot, pos
+                channels.append((i, above, rr_rot, rr_pos, located, done[name]))
+                return done[name]
             if name not in capture._models:
                 raise RigifyError(f"'{name}' is needed to place the controls and nothing models it")
             model = capture._models[name]
             if model.held is not None:
-                return define(i, identity, quat.from_matrix(model.held[:3, :3]), identity, model.held[:3, 3])
-            parent_row = visit(names[parent]) if parent >= 0 else identity
-            local_rot, local_pos = capture._held_local(i, parent)
-            steps, deps = [], []
+                done[name] = (0, quat.from_matrix(model.held[:3, :3])), ({}, {0: model.held[:3, 3]})
+                return done[name]
+            rot, pos = _then(*above, *capture._held_local(i, parent))
             for kind, target, weight in model.steps:
-                t_row = visit(target)
-                deps.append(t_row)
-                extra = None
+                aim_rot, aim_pos = visit(target)
                 if kind == "local_rotation":
                     rr_rot, _rr_pos = capture._rest_relation(i, parent)
-                    deps.append(parent_row)
+                    frame = (above[0][0], quat.multiply(above[0][1], rr_rot))
                     if target in capture._plan and capture._plan[target][0] is not None:
                         t_parent = int(parents[index[target]])
-                        t_parent_row = visit(names[t_parent]) if t_parent >= 0 else identity
-                        deps.append(t_parent_row)
+                        t_above = visit(names[t_parent]) if t_parent >= 0 else (_IDENTITY_ROT, _NOWHERE)
                         t_rr_rot, _p = capture._rest_relation(index[target], t_parent)
-                        extra = (parent_row, rr_rot, t_parent_row, t_rr_rot, None)
+                        t_frame, t_now = (t_above[0][0], quat.multiply(t_above[0][1], t_rr_rot)), aim_rot
                     else:  # a bone the capture does not pose keeps its basis
-                        extra = (parent_row, rr_rot, None, None, capture._held_rot[index[target]])
+                        t_frame, t_now = _IDENTITY_ROT, (0, capture._held_rot[index[target]])
+                    rot = constrained("local", [frame, t_frame, rot, t_now], weight)
                 elif kind in ("transforms", "rotation") and weight >= 1.0:
-                    kind += "_whole"
-                steps.append((kind, t_row, weight, extra))
-            return define(i, parent_row, local_rot, parent_row, local_pos, steps, deps)
+                    rot, pos = aim_rot, (aim_pos if kind == "transforms" else pos)
+                elif kind == "location":
+                    pos = aim_pos
+                elif kind in ("transforms", "rotation"):  # Blender blends by influence: positions linearly
+                    if kind == "transforms":
+                        pos = _blend((1.0 - weight, pos), (weight, aim_pos))
+                    rot = constrained("slerp", [rot, aim_rot], weight)
+                else:
+                    rot = constrained(kind, [rot], weight, _blend((1.0, aim_pos), (-1.0, pos)))
+            done[name] = rot, pos
+            return done[name]
 
         for control in capture._plan:
             visit(control)
-        # the steps, level by level: [(kind, rows, args)] in the order they run
-        self._steps = []
-        needed, stack = set(), [c[0] for c in channels] + [c[1] for c in channels]
-        while stack:  # only the rows something reads (a folded chain's middle bones are not)
-            row = stack.pop()
-            if row in needed or row not in defs:
-                continue
-            needed.add(row)
-            a, _cq, b, _cp, steps = defs[row]
-            stack += [r for r in (a, b) if r is not None]
-            for _kind, t_row, _w, extra in steps:
-                stack += [t_row] + ([] if extra is None else [r for r in (extra[0], extra[2]) if r is not None])
-        by_level = _levels_of({row: level[row] for row in needed})
-        for rows in by_level:
-            muls = [r for r in rows if defs[r][0] is not None]
-            if muls:
-                self._steps.append(("mul", np.array(muls), np.array([defs[r][0] for r in muls]),
-                                    np.array([defs[r][1] for r in muls], dtype=float)))
-            self._steps.append(("rotate", np.array(rows), np.array([defs[r][2] for r in rows]),
-                                np.array([defs[r][3] for r in rows], dtype=float)))
-            depth_steps = max(len(defs[r][4]) for r in rows)
-            for k in range(depth_steps):
-                kinds = {}
-                for r in rows:
-                    if len(defs[r][4]) > k:
-                        kind, t_row, weight, extra = defs[r][4][k]
-                        kinds.setdefault(kind, []).append((r, t_row, weight, extra))
-                for kind, members in kinds.items():
-                    self._steps.append((kind, np.array([m[0] for m in members]), np.array([m[1] for m in members]),
-                                        self._step_constants(kind, members)))
-        self.channel_rows = np.array([c[0] for c in channels] + [index[c] for c in RESTING_CONTROLS])
-        self._channel_parent = np.array([c[1] for c in channels])
-        self._channel_frame = np.array([c[2] for c in channels], dtype=float)
-        self._channel_unframe = self._channel_frame * _CONJUGATE
-        self._channel_rest_pos = np.array([c[3] for c in channels], dtype=float)
-        self._channel_located = np.flatnonzero([c[4] for c in channels])
-        self._n_resting = len(RESTING_CONTROLS)
+        self.n_slots = slots[0]
 
-    @staticmethod
-    def _step_constants(kind, members):
-        weights = np.array([m[2] for m in members], dtype=float)
-        if kind != "local_rotation":
-            return weights
-        parents = np.array([m[3][0] for m in members], dtype=np.int64)
-        frames = np.array([m[3][1] for m in members], dtype=float)
-        driven = [k for k, m in enumerate(members) if m[3][2] is not None]
-        kept = [k for k, m in enumerate(members) if m[3][2] is None]
-        return (weights, parents, frames, np.array(driven, dtype=np.int64),
-                np.array([members[k][3][2] for k in driven], dtype=np.int64),
-                np.array([members[k][3][3] for k in driven], dtype=float).reshape(-1, 4),
-                np.array(kept, dtype=np.int64), np.array([members[k][3][4] for k in kept], dtype=float).reshape(-1, 4))
+        # -- the channels: rotation conj(parent * rest relation) * control, bilinear in two
+        # slots; a role bone's world after its role parent's is its local rotation
+        def pair(a, b):
+            ja, jb = a - 1 - n, b - 1 - n
+            if 0 <= ja < n and 0 <= jb < n and sk.parents[jb] == ja:
+                return 0, 1 + jb
+            return a, b
+
+        self.channel_rows = np.array([c[0] for c in channels] + [index[c] for c in RESTING_CONTROLS])
+        self.n_posed = len(channels)
+        self._channel_pairs = np.array([pair(above[0][0], rot[0]) for _i, above, _r, _p, _l, (rot, _pos) in channels],
+                                       dtype=np.int64).reshape(-1, 2)
+        # k * conj(a) * b * c, k = conj(parent's constant * rest relation): x -> k * x * c is
+        # x @ (rows k * e_i) @ (rows e_i * c)
+        self._channel_tables = np.array([
+            _CONJUGATE_PRODUCT @ quat.multiply(quat.conjugate(quat.multiply(above[0][1], rr_rot)), _BASIS)
+            @ quat.multiply(_BASIS, rot[1]) for _i, above, rr_rot, _p, _l, (rot, _pos) in channels]).reshape(-1, 16, 4)
+        # the located ones: R(conj(rest relation)) (R(conj(parent)) d - rest position), d the
+        # head's offset from the parent's, parent = Q̂ c: trilinear in (Q̂, d, Q̂)
+        located = [c for c in channels if c[4]]
+        self.located = np.flatnonzero([c[4] for c in channels])
+        self._located_slots = np.array([above[0][0] for _i, above, *_rest in located], dtype=np.int64)
+        tables, rests = [], []
+        for _i, above, rr_rot, rr_pos, _l, _world in located:
+            turn = quat.to_matrix(quat.conjugate(rr_rot)) @ quat.to_matrix(quat.conjugate(above[0][1]))
+            tables.append(_SANDWICH @ turn.T)
+            rests.append(quat.rotate(quat.conjugate(rr_rot), rr_pos))
+        self._located_tables = np.array(tables, dtype=float).reshape(-1, 48, 3)
+        self._located_rest = np.array(rests, dtype=float).reshape(-1, 3)
+        offsets = [_blend((1.0, pos), (-1.0, above[1])) for _i, above, _r, _p, _l, (_rot, pos) in located]
+
+        # -- the tuple part: only what the channels read
+        numpy_slots = set(range(1 + n))  # the identity and the local rotations
+        by_slot = {c[1]: c for c in constraints}
+        twist_plans = {p[0]: p for p in capture.roles._segment_plan}
+        sub_of = capture.roles.sub_index
+        needed, heads = set(), set()
+        stack = [s for p in self._channel_pairs for s in p] + list(self._located_slots)
+        stack += [s for _lin, terms in offsets for s in terms]
+
+        def need_heads(joints):  # a head needs its ancestors' heads and their parents' worlds
+            for j in joints:
+                while j >= 0 and j not in heads:
+                    heads.add(j)
+                    j = int(sk.parents[j])
+                    if j >= 0:
+                        stack.append(1 + n + j)
+
+        shared_of = {}  # shared slot -> (the twist plan, the bone)
+        for bone in shared_bones:
+            first = bone if bone in capture._shared_first else \
+                next(f for f, chain in capture._shared_chains if bone in chain)
+            if sub_of[first] not in twist_plans:
+                raise RigifyError(f"'{bone}' takes the twist of '{first}', whose limb shares none: cannot place it")
+            shared_of[shared_slot[bone]] = (twist_plans[sub_of[first]], bone)
+        for lin, _terms in offsets:
+            need_heads(lin)
+        while stack:
+            slot = stack.pop()
+            if slot in needed or slot in numpy_slots:
+                continue
+            needed.add(slot)
+            if slot in by_slot:
+                _kind, _s, _w, rots, pos = by_slot[slot]
+                stack += [s for s, _c in rots] + list(pos[1] if pos else ())
+                need_heads(pos[0] if pos else ())
+            elif slot in shared_of:
+                plan = shared_of[slot][0]
+                stack += [1 + n + plan[1], 1 + n + plan[2]]
+            elif sk.parents[slot - 1 - n] >= 0:  # a world: its parent's world first
+                stack.append(1 + n + int(sk.parents[slot - 1 - n]))
+        def depth(j):
+            return 0 if sk.parents[j] < 0 else 1 + depth(int(sk.parents[j]))
+
+        worlds = sorted((s - 1 - n for s in needed if 1 + n <= s < 1 + 2 * n), key=depth)  # parents first
+        fk = [(1 + n + j, 1 + n + int(sk.parents[j]) if sk.parents[j] >= 0 else None, 1 + j) for j in worlds]
+        unturn = capture._unturn
+        inverse_scale = 1.0 / capture._space_scale
+        head_list = []
+        for j in sorted(heads, key=depth):
+            rest_rot, rest_t = sk.rest_rotations[j], sk.rest_translations[j]
+            if sk.parents[j] < 0:  # the object's turn undone at the root
+                rest_rot, rest_t = quat.multiply(unturn, rest_rot), quat.rotate(unturn, rest_t)
+            parent = int(sk.parents[j])
+            head_list.append((j, None if parent < 0 else parent, 1 + n + parent if parent >= 0 else None,
+                              (quat.to_matrix(rest_rot) * inverse_scale).tolist(), (rest_t * inverse_scale).tolist()))
+        twists, by_plan = [], {}
+        for slot in sorted(s for s in needed if s in shared_of):
+            plan, bone = shared_of[slot]
+            if plan[0] not in by_plan:
+                by_plan[plan[0]] = len(twists)
+                twists.append((1 + n + plan[1], plan[1], tuple(plan[3].tolist()), bool(plan[4]), [], []))
+            entry = twists[by_plan[plan[0]]]
+            if sub_of[bone] == plan[0]:
+                entry[4].append((slot, bool(plan[5])))
+            else:
+                share, offset = next((sh, o) for sub, sh, o in plan[6] if sub == sub_of[bone])
+                entry[5].append((slot, 1 + n + plan[2], float(share), tuple(offset.tolist())))
+
+        def tuples(position):
+            """(constant, role heads, rotated constants) of a position, on floats: the
+            identity's terms (slot 0) are the constant."""
+            lin, terms = position
+            constant = tuple(np.asarray(terms.get(0, np.zeros(3)), dtype=float).tolist())
+            return (constant, tuple(lin.items()),
+                    tuple((s, tuple(np.asarray(v, dtype=float).tolist())) for s, v in terms.items() if s != 0))
+
+        middle_constraints = [(kind, slot, weight, [(s, tuple(c.tolist())) for s, c in rots],
+                               None if pos is None else tuples(pos))
+                              for kind, slot, weight, rots, pos in constraints if slot in needed]
+        self._writes = np.array(sorted(needed), dtype=np.int64)
+        self._middle = _Middle(fk, head_list, twists, middle_constraints, list(self._writes),
+                               [tuples(p) for p in offsets])
+        self._middle_reads = np.array(self._middle.reads, dtype=np.int64)
+
+        # -- the role bones' local rotations: rest (the object's turn undone at the roots) * solved
+        rests = np.array(sk.rest_rotations, dtype=float).copy()
+        roots = np.asarray(sk.parents) < 0
+        rests[roots] = quat.multiply(unturn, rests[roots])
+        self._fk_left = quat.multiply(rests[:, None, :], _BASIS)  # [j, i]: rest_j * e_i
+
+    def solve(self, rotations, translations):
+        """(rotation channels (..., k, 4) of the first k `channel_rows`, location channels
+        (..., l, 3) of the `located` ones among them) of solved poses on the role tree."""
+        lead = rotations.shape[:-2]
+        rotations = rotations.reshape((-1,) + rotations.shape[-2:])
+        translations = translations.reshape((-1,) + translations.shape[-2:])
+        frames = len(rotations)
+        if not frames:
+            return np.empty(lead + (self.n_posed, 4)), np.empty(lead + (len(self.located), 3))
+        Q = np.empty((frames, self.n_slots, 4))
+        Q[:, 0] = quat.IDENTITY
+        unit = rotations / np.sqrt(np.add.reduce(rotations * rotations, axis=-1, keepdims=True))
+        Q[:, 1:1 + self._n_joints] = (unit[..., None, :] @ self._fk_left)[..., 0, :]
+        middle = self._middle
+        locals_ = Q[:, self._middle_reads].tolist()
+        twisting = rotations[:, middle.twist_joints].tolist()
+        moving = translations[:, middle.head_joints].tolist()
+        written, offsets = [], []
+        for f in range(frames):
+            values, offset = middle(locals_[f], twisting[f], moving[f], self.n_slots)
+            written.append(values)
+            offsets.append(offset)
+        if len(self._writes):
+            Q[:, self._writes] = written
+        pair = Q[:, self._channel_pairs]
+        rot = (_outer(pair[..., 0, :], pair[..., 1, :]) @ self._channel_tables)[..., 0, :]
+        if len(self.located):
+            q = Q[:, self._located_slots]
+            spread = _outer(q, q)[..., 0, :, None] * np.array(offsets)[..., None, :]
+            loc = (spread.reshape(spread.shape[:-2] + (1, 48)) @ self._located_tables)[..., 0, :] - self._located_rest
+        else:
+            loc = np.zeros((frames, 0, 3))
+        return rot.reshape(lead + rot.shape[-2:]), loc.reshape(lead + loc.shape[-2:])
 
     def evaluate(self, rotations, translations):
         """The controls' local channels ((..., C, 4), (..., C, 3), rows `channel_rows`) of
         solved poses on the role tree ((..., Js, 4), (..., Js, 3))."""
-        lead = rotations.shape[:-2]
-        P = np.empty(lead + (self.n_rows, 3))
-        Q = np.empty(lead + (self.n_rows, 4))
-        P[..., self.identity_row, :] = 0.0
-        Q[..., self.identity_row, :] = quat.IDENTITY
-        # forward kinematics of the role tree, in armature space (the object's turn and scale undone)
-        local_rot = _mul(self._rest_rot, quat.normalize(rotations))
-        local_pos = (self._rest_t + _rotate(self._rest_rot, translations)) * self._inverse_scale
-        roots = self._fk_roots
-        unturn = np.broadcast_to(self._unturn, local_rot[..., roots, :].shape)
-        local_pos[..., roots, :] = _rotate(unturn, local_pos[..., roots, :])
-        local_rot[..., roots, :] = _mul(unturn, local_rot[..., roots, :])
-        for joints, above in self._fk_rounds:
-            above_rot = local_rot[..., above, :]
-            moved_pos = local_pos[..., above, :] + _rotate(above_rot, local_pos[..., joints, :])
-            local_rot[..., joints, :] = _mul(above_rot, local_rot[..., joints, :])
-            local_pos[..., joints, :] = moved_pos
-        P[..., self._role_rows, :] = local_pos
-        Q[..., self._role_rows, :] = local_rot
-        if len(self._shared_out):
-            # the twist shared the way Rigify's neck shares it (the first bone keeps its swing);
-            # `_wanted` turns with the world it is given, so armature space goes in and out
-            wanted = self._roles.shared_rotations(rotations, Q[..., self._role_rows, :], self._shared_roles)
-            Q[..., self._shared_out, :] = wanted[..., self._shared_sub, :]
-            P[..., self._shared_first_rows, :] = P[..., self._shared_first_known, :]
-        for kind, rows, sources, constants in self._steps:
-            if kind == "mul":
-                Q[..., rows, :] = _mul(Q[..., sources, :], constants)
-            elif kind == "rotate":
-                P[..., rows, :] = P[..., sources, :] + _rotate(Q[..., sources, :], constants)
-            elif kind == "transforms_whole":
-                P[..., rows, :] = P[..., sources, :]
-                Q[..., rows, :] = Q[..., sources, :]
-            elif kind == "rotation_whole":
-                Q[..., rows, :] = Q[..., sources, :]
-            elif kind == "location":
-                P[..., rows, :] = P[..., sources, :]
-            elif kind == "transforms":  # Blender blends by influence: positions linearly, rotations by slerp
-                P[..., rows, :] += constants[:, None] * (P[..., sources, :] - P[..., rows, :])
-                Q[..., rows, :] = _slerp(Q[..., rows, :], Q[..., sources, :], constants)
-            elif kind == "rotation":
-                Q[..., rows, :] = _slerp(Q[..., rows, :], Q[..., sources, :], constants)
-            elif kind == "local_rotation":  # its own basis rotation blended toward the target's
-                self._blend_local(P, Q, rows, sources, constants)
-            else:
-                Q[..., rows, :] = _stretched(Q[..., rows, :], P[..., sources, :] - P[..., rows, :], kind)
-        return self._channels(P, Q, lead)
-
-    def _blend_local(self, P, Q, rows, sources, constants):
-        weights, parents, frames, driven, driven_parents, driven_frames, kept, kept_basis = constants
-        frame = _mul(Q[..., parents, :], frames)
-        basis = np.empty(Q.shape[:-2] + (len(rows), 4))
-        if len(driven):
-            target_frame = _mul(Q[..., driven_parents, :], driven_frames)
-            basis[..., driven, :] = quat.normalize(_mul(target_frame * _CONJUGATE, Q[..., sources[driven], :]))
-        if len(kept):
-            basis[..., kept, :] = kept_basis
-        own = _mul(frame * _CONJUGATE, Q[..., rows, :])
-        Q[..., rows, :] = _mul(frame, _slerp(own, basis, weights))
-
-    def _channels(self, P, Q, lead):
-        parent_rot = Q[..., self._channel_parent, :]
-        rows = self.channel_rows[:len(self.channel_rows) - self._n_resting]
-        frame = _mul(parent_rot, self._channel_frame)
-        rot = np.empty(lead + (len(self.channel_rows), 4))
-        loc = np.zeros(lead + (len(self.channel_rows), 3))
-        count = len(rows)
-        rot[..., :count, :] = quat.normalize(_mul(frame * _CONJUGATE, Q[..., rows, :]))
-        rot[..., count:, :] = quat.IDENTITY
-        located = self._channel_located  # the others' heads follow their parents: location 0
-        base = _rotate(parent_rot[..., located, :] * _CONJUGATE,
-                       P[..., rows[located], :] - P[..., self._channel_parent[located], :]) \
-            - self._channel_rest_pos[located]
-        loc[..., located, :] = _rotate(self._channel_unframe[located], base)
-        return rot, loc
+        rot, loc = self.solve(rotations, translations)
+        lead = rot.shape[:-2]
+        out_rot = np.empty(lead + (len(self.channel_rows), 4))
+        out_rot[..., :self.n_posed, :] = rot
+        out_rot[..., self.n_posed:, :] = quat.IDENTITY
+        out_loc = np.zeros(lead + (len(self.channel_rows), 3))
+        out_loc[..., self.located, :] = loc
+        return out_rot, out_loc
 
 
 _Y = np.array([0.0, 1.0, 0.0])

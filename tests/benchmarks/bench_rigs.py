@@ -9,8 +9,9 @@ through its DEF bones, over the shipped pointing take's tracker frames:
   rig's controls (`rigify_controls.RigifyControlRig.write_pose`, one bulk write), no
   depsgraph evaluation (bar: 1 ms); split into `rigify_solver_mapping_ms_median` (the
   mappers) and `rigify_control_write_ms_median` (placing the controls and writing them), and
-  `mapping_cpu_ms_median_rigify_generated`, the same path in this thread's CPU time (the
-  machine may be shared: CPU time leaves other processes' load out);
+  `mapping_cpu_ms_median_rigify_generated` / `rigify_control_write_cpu_ms_median`, the same
+  in this thread's CPU time (the machine may be shared: CPU time leaves other processes'
+  load out);
 * `rigify_depsgraph_ms_median`: Blender's evaluation of the rig's constraints after each
   write (`view_layer.update()`), reported apart: it is Blender's cost, not ours;
 * `hand_error_mm_max_rigify_generated`: the evaluated DEF hands (through the depsgraph) against
@@ -38,7 +39,7 @@ TAKES = ROOT / "sample_rigs" / "takes"
 SCENE_FPS = 30
 
 
-def _tracker_frames(m, take):
+def tracker_frames(m, take):
     """[(poses {part: (position, rotation)}, right-glove curls)] at each tracker frame of a take."""
     frames, glove = {}, None
     pose_kind, scalar_kind = m.sample.Kind.POSE, m.sample.Kind.SCALARS
@@ -69,20 +70,22 @@ def bench_rigify(m, bpy):
     mapping.calibration = calibration
     target = m.rig_targets.capture_rig(rig, m.capture.armature_bone_map(rig))
     target.begin(rig)
-    ordered = _tracker_frames(m, take)
-    times, solver_times, write_times, cpu_times = [], [], [], []
+    ordered = tracker_frames(m, take)
+    times, solver_times, write_times, cpu_times, write_cpu_times = [], [], [], [], []
     for poses, curls in ordered[:2000]:
         cpu_start = time.thread_time()
         start = time.perf_counter()
         pose = mapping.map_live(poses, {}, {"glove.R": curls})
-        mapped = time.perf_counter()
+        mapped, cpu_mapped = time.perf_counter(), time.thread_time()
         target.write_pose(rig, pose.rotations, pose.translations)
-        end = time.perf_counter()
-        cpu_times.append((time.thread_time() - cpu_start) * 1e3)
+        end, cpu_end = time.perf_counter(), time.thread_time()
+        cpu_times.append((cpu_end - cpu_start) * 1e3)
+        write_cpu_times.append((cpu_end - cpu_mapped) * 1e3)
         times.append((end - start) * 1e3)
         solver_times.append((mapped - start) * 1e3)
         write_times.append((end - mapped) * 1e3)
-    times, solver_times, write_times, cpu_times = (t[100:] for t in (times, solver_times, write_times, cpu_times))
+    times, solver_times, write_times, cpu_times, write_cpu_times = (
+        t[100:] for t in (times, solver_times, write_times, cpu_times, write_cpu_times))
     depsgraph, errors = [], []
     view_layer = bpy.context.view_layer
     hands = [target.skeleton.index(target.bone_map[f"hand.{s}"]) for s in "LR"]
@@ -103,6 +106,7 @@ def bench_rigify(m, bpy):
         "mapping_cpu_ms_median_rigify_generated": statistics.median(cpu_times),
         "rigify_solver_mapping_ms_median": statistics.median(solver_times),
         "rigify_control_write_ms_median": statistics.median(write_times),
+        "rigify_control_write_cpu_ms_median": statistics.median(write_cpu_times),
         "rigify_depsgraph_ms_median": statistics.median(depsgraph),
         "hand_error_mm_max_rigify_generated": max(errors),
         "rigify_bones": len(rig.data.bones),
@@ -131,6 +135,8 @@ def main():
         ("  of which the solver's mapping (median)", f"{results['rigify_solver_mapping_ms_median']:.3f} ms", ""),
         ("  of which placing and writing the controls (median)",
          f"{results['rigify_control_write_ms_median']:.3f} ms", ""),
+        ("    the same, this thread's CPU time (median)", f"{results['rigify_control_write_cpu_ms_median']:.3f} ms",
+         ""),
         ("  Blender's depsgraph evaluation of its constraints (median)",
          f"{results['rigify_depsgraph_ms_median']:.2f} ms", "(Blender)"),
         ("  evaluated DEF hands vs the solver (max)", f"{results['hand_error_mm_max_rigify_generated']:.4f} mm",

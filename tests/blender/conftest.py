@@ -64,6 +64,19 @@ def rigify_metarig(extension, empty_scene):
     return bpy.context.view_layer.objects.active
 
 
+@pytest.fixture(scope="session")
+def rigify_generated_file(extension, tmp_path_factory):
+    """A .blend holding the rig Rigify generates from its human metarig (generated once per
+    session, ~6 s; tests open it with `open_mainfile`)."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    addon_utils.enable("rigify", default_set=True, handle_error=_raise)
+    bpy.ops.object.armature_human_metarig_add()
+    assert bpy.ops.pose.rigify_generate() == {"FINISHED"}
+    path = tmp_path_factory.mktemp("rigify") / "generated.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    return path
+
+
 @pytest.fixture
 def ext(extension):
     """Import an extension submodule by dotted name: ext("demoblend_addon.rig")."""

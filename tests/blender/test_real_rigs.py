@@ -17,7 +17,6 @@ import sys
 import numpy as np
 import pytest
 
-import addon_utils
 import bpy
 import mathutils
 
@@ -46,10 +45,6 @@ def m(ext):
         store = ext("demoblend_addon.capture.calibration_store")
         adapter = ext("demoblend_addon.mapping_adapter")
     return Modules
-
-
-def _raise(exc):
-    raise exc
 
 
 def _detect(obj):
@@ -292,18 +287,6 @@ def test_a_mixamo_named_fbx_character_exported_and_imported_streams_like_the_sam
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def rigify_generated(extension, tmp_path_factory):
-    """A .blend holding the rig Rigify generates from its human metarig (generated once)."""
-    bpy.ops.wm.read_homefile(use_empty=True)
-    addon_utils.enable("rigify", default_set=True, handle_error=_raise)
-    bpy.ops.object.armature_human_metarig_add()
-    assert bpy.ops.pose.rigify_generate() == {"FINISHED"}
-    path = tmp_path_factory.mktemp("rigify") / "generated.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
-    return path
-
-
 def _angle_deg(a, b):
     return math.degrees(2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))))))
 
@@ -333,8 +316,8 @@ def _def_errors(m, rig, capture_rig, rotations, translations, frames):
 
 
 def test_a_generated_rigify_rig_streams_through_its_controls_and_keeps_the_fk_take_when_switched_to_ik(
-        m, rigify_generated):
-    bpy.ops.wm.open_mainfile(filepath=str(rigify_generated))
+        m, rigify_generated_file):
+    bpy.ops.wm.open_mainfile(filepath=str(rigify_generated_file))
     rig = bpy.data.objects["rig"]
     stored = _detect(rig)
     assert stored.profile == "rigify_deform"
