@@ -27,7 +27,8 @@ from .constraints import (
 )
 from .rbf import default_sigma, project_weights, rbf_weights
 from .optimize import OPTIMIZERS
-from .inverse_blend import BatchResult, InverseBlender, SolveResult
+from .inverse_blend import InverseBlender
+from .solve_result import BatchResult, SolveResult
 from .bvh import BvhMotion, parse_bvh, read_bvh
 from . import ik, calibration, legs, shoulders, tpose_checks
 from .ik import ArmBatchSolution, ArmChain, ArmSolution, TorsoCapsule, solve_arm_batch

@@ -27,158 +27,19 @@ from what this one prepared.
 import functools
 import inspect
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import quat
 from .blend import Cluster
+from .chain_blend import ChainBlend
 from .constraints import ConstraintSet
 from .cover import Cover, CoverHint
 from .errors import SolverError
 from .optimize import FD_STEP, get_optimizer, jacobian_rows, levenberg_marquardt, levenberg_marquardt_one
 from .pose import WorldPose
 from .rbf import RbfKernel, project_weights, rbf_weights
-
-# Coefficients of the rotation matrix (row-major, 9) in the 16 products q_a q_b of an
-# unnormalised quaternion (w, x, y, z); dividing by |q|^2 makes it exact for any length,
-# which is how the blend's normalisation enters without a separate step.
-_W, _X, _Y, _Z = range(4)
-_QUAD = np.zeros((16, 9))
-for _entry, _terms in enumerate([
-    [(_W, _W, 1), (_X, _X, 1), (_Y, _Y, -1), (_Z, _Z, -1)],
-    [(_X, _Y, 2), (_W, _Z, -2)],
-    [(_X, _Z, 2), (_W, _Y, 2)],
-    [(_X, _Y, 2), (_W, _Z, 2)],
-    [(_W, _W, 1), (_X, _X, -1), (_Y, _Y, 1), (_Z, _Z, -1)],
-    [(_Y, _Z, 2), (_W, _X, -2)],
-    [(_X, _Z, 2), (_W, _Y, -2)],
-    [(_Y, _Z, 2), (_W, _X, 2)],
-    [(_W, _W, 1), (_X, _X, -1), (_Y, _Y, -1), (_Z, _Z, 1)],
-]):
-    for _a, _b, _c in _terms:
-        _QUAD[_a * 4 + _b, _entry] += _c
-# Column 9: |q|^2, so one matrix product gives the unnormalised matrix and its scale.
-_QUAD = np.hstack((_QUAD, np.zeros((16, 1))))
-_QUAD[[0, 5, 10, 15], 9] = 1.0
-
-
-class ChainBlend:
-    """Blend + forward kinematics of the effector chains at the param frame, precomputed.
-
-    Per effector, its chain (root .. effector) is reduced once to the joints whose
-    rotation differs between examples ("segments"): a joint every example holds the same
-    (a hips or clavicle the examples never turn, the effector itself when only its head
-    is constrained) is folded into the next segment's offset and rotations, exactly,
-    because the blend is linear in the quaternions. A segment stores, per example, its
-    local rotation premultiplied by the rest rotation and by the folded constants
-    (N, 4), and its offset in the previous segment's frame. The world vectors of a blend
-    then cost one small matrix product per segment.
-    """
-
-    def subset(self, rows):
-        """The same chains for some of the examples (rows (n,)): their per-example data only.
-
-        Joints folded as constant stay folded (constant over all examples is constant over
-        any subset), so the subset's blends are the same floats a rebuild would give, up to
-        rounding.
-        """
-        out = object.__new__(ChainBlend)
-        out.__dict__.update(self.__dict__)
-        out.root_positions = self.root_positions[rows]
-        out.local_flat = self.local_flat[rows]
-        return out
-
-    def __init__(self, cluster, constraint_set):
-        sk = cluster.skeleton
-        n = cluster.n_examples
-        root = 0
-        root_rest = sk.rest_translations[root] + quat.rotate(sk.rest_rotations[root], cluster.param_root_translation)
-        self.root_positions = np.broadcast_to(root_rest, (n, 3)).copy()  # (N, 3), joint 0
-        self.effectors = list(constraint_set.effectors)
-        self.is_point = {e: constraint_set.is_point[e] for e in self.effectors}
-        blocks, layout = [], {}
-        offset_count = 0
-        for effector in self.effectors:
-            chain = sk.chain(effector)
-            vectors = constraint_set.local_vectors[effector]
-            is_point = constraint_set.is_point[effector]
-            head_only = bool(np.all(is_point == 1.0) and np.all(np.abs(vectors) < 1e-15))
-            local = quat.multiply(sk.rest_rotations[chain], cluster.param_rotations[:, chain])  # (N, C, 4)
-            root_here = chain[0] == root
-            pending_offset = np.zeros(3) if root_here else sk.rest_translations[chain[0]].copy()
-            pending_rot = quat.IDENTITY.copy()
-            segments = []
-            for i, joint in enumerate(chain):
-                if i > 0:
-                    pending_offset = pending_offset + quat.rotate(pending_rot, sk.rest_translations[joint])
-                q = quat.multiply(pending_rot, local[:, i])
-                constant = np.max(np.abs(q - q[:1])) < 1e-12
-                if i == len(chain) - 1 and head_only:
-                    constant = True  # the effector's own rotation does not move its head
-                if constant:
-                    pending_rot = quat.normalize(q[0])
-                else:
-                    segments.append((pending_offset, q))
-                    pending_offset = np.zeros(3)
-                    pending_rot = quat.IDENTITY.copy()
-            end_vectors = quat.rotate(pending_rot, vectors) + is_point[:, None] * pending_offset
-            offsets = [s[0] for s in segments]
-            layout[effector] = {
-                "first": offset_count,
-                "count": len(segments),
-                "offsets": offsets,
-                "end": end_vectors.T.copy(),          # (3, n_e) in the last segment's frame
-                "root": root_here,
-            }
-            offset_count += len(segments)
-            blocks += [s[1] for s in segments]
-        self.n_segments = offset_count
-        self.layout = layout
-        # Per effector: (name, first segment, count, end vectors, offsets * is_point per
-        # segment (3, n), is_point, chain starts at joint 0) -- what world() loops over.
-        self._plan = [
-            (e, lay["first"], lay["count"], lay["end"],
-             [o[:, None] * self.is_point[e] for o in lay["offsets"]], self.is_point[e], lay["root"])
-            for e, lay in layout.items()]
-        if blocks:
-            self.local_flat = np.stack(blocks, axis=1).reshape(n, -1)  # (N, S*4)
-        else:
-            self.local_flat = np.zeros((n, 0))
-
-    def gather(self, indices):
-        """Per-target example data (T, k, ...) for chosen example indices (T, k)."""
-        return self.local_flat[indices], self.root_positions[indices]
-
-    def world(self, local_sel, root_sel, weights):
-        """World vectors {effector: (..., B, n_e, 3)} of blends weights (..., B, k).
-
-        local_sel (..., k, S*4), root_sel (..., k, 3) from `gather`; weights normalised.
-        """
-        root = np.matmul(weights, root_sel)                        # (..., B, 3)
-        if self.n_segments:
-            q = np.matmul(weights, local_sel)                      # (..., B, S*4)
-            q = q.reshape(q.shape[:-1] + (self.n_segments, 4))
-            products = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
-            rot = products @ _QUAD
-            rot = (rot[..., :9] / rot[..., 9:]).reshape(rot.shape[:-1] + (3, 3))  # (..., B, S, 3, 3)
-        out = {}
-        for effector, first, count, end, lifted, h, has_root in self._plan:
-            if count:
-                # In place on the fresh products: a blend is a few dozen tiny operations,
-                # and their allocations count.
-                v = rot[..., first + count - 1, :, :] @ end                  # (..., B, 3, n)
-                for s in range(count - 1, 0, -1):
-                    v += lifted[s]
-                    v = rot[..., first + s - 1, :, :] @ v
-                v += lifted[0]
-            else:
-                v = np.array(np.broadcast_to(end, root.shape[:-1] + end.shape))
-            if has_root:
-                v += root[..., :, None] * h
-            out[effector] = v.swapaxes(-1, -2)
-        return out
-
+from .solve_result import BatchResult, Continuation, RbfStart, SolveResult
 
 class _Problem:
     """The optimizers' view of T targets: residuals of blends of each target's k examples."""
@@ -191,12 +52,17 @@ class _Problem:
         self.tolerance = blender.tolerance
 
     def residuals(self, weights, rows=None):
+        return self.evaluate(weights, rows)[0]
+
+    def evaluate(self, weights, rows=None):
+        """Residuals (T', B, m) of weights (T', B, k) and their world vectors (the state a
+        later solve continues from: residuals for another target need no new blend)."""
         if rows is None:
             ls, rs, tg = self.local_sel, self.root_sel, self.targets
         else:
             ls, rs, tg = self.local_sel[rows], self.root_sel[rows], self.targets[rows]
         world = self.blender.chain_blend.world(ls, rs, weights)
-        return self.blender.constraints.residuals(world, tg, self.scales)
+        return self.blender.constraints.residuals(world, tg, self.scales), world
 
     def errors(self, residuals):
         return self.blender.constraints.errors_from_residuals(residuals, self.scales)
@@ -206,139 +72,6 @@ class _Problem:
         if limits.size == 1:
             return (residuals * residuals).sum(axis=-1) <= limits[0]
         return (self.errors(residuals) <= self.tolerance).all(axis=-1)
-
-
-@dataclass
-class SolveResult:
-    """One solved target.
-
-    weights (k,) sum to one over `indices` (k,), the chosen cluster examples (nearest first);
-    errors (n_constraints,) unweighted |r_i| per constraint (m or chordal rad); objective
-    eq. 3; reached: every error within the tolerance (False = the cluster cannot reach the
-    target: this is the closest blend found, never worse than `rbf_weights`);
-    iterations, evaluations (blended poses), time_s, method; warm_started: the optimizer ran
-    from the warm start (given, and better than the RBF start).
-
-    Hints, worked out when first read (so solving never pays for them); all zero / False /
-    "" when reached: cover_distances (n_constraints,) how far the target lies outside the
-    examples' cover per constraint, in its units (see `cover`; `cover_distance` the
-    largest); outside_cover: beyond the examples' spacing, i.e. the cluster does not cover
-    the target (record an example there), as opposed to a target inside the cover that the
-    solve missed; y_up_suspected: read as a Y-up point the target would be covered (wrong
-    space); hint: all that as one sentence for the user.
-    """
-
-    weights: np.ndarray
-    indices: np.ndarray
-    errors: np.ndarray
-    objective: float
-    reached: bool
-    rbf_weights: np.ndarray
-    rbf_errors: np.ndarray
-    iterations: int
-    evaluations: int
-    time_s: float
-    method: str
-    warm_started: bool = False
-    cover_hint: CoverHint = field(default=None, repr=False, compare=False)
-
-    def _hint(self, i):
-        if self.cover_hint is None:
-            return (False, np.zeros(len(self.errors)), False, "")[i]
-        return self.cover_hint.value[i]
-
-    @property
-    def outside_cover(self):
-        """True: the examples do not cover the target (not reached, beyond their spacing)."""
-        return bool(self._hint(0))
-
-    @property
-    def cover_distances(self):
-        """(n_constraints,) distance to the examples' cover per constraint (0 when reached)."""
-        return self._hint(1)
-
-    @property
-    def cover_distance(self):
-        """The largest of `cover_distances` (0 when reached)."""
-        return float(np.max(self.cover_distances))
-
-    @property
-    def y_up_suspected(self):
-        """True: read as a Y-up point, the target would be inside the cover."""
-        return bool(self._hint(2))
-
-    @property
-    def hint(self):
-        """One sentence for the user when not reached ("" when reached)."""
-        return self._hint(3)
-
-    @property
-    def unreachable(self):
-        return not self.reached
-
-    @property
-    def error(self):
-        """The largest constraint error."""
-        return float(np.max(self.errors))
-
-
-@dataclass
-class BatchResult:
-    """Many targets solved together: the SolveResult fields with a leading target axis.
-
-    time_s is the whole batch; `result(i)` gives target i as a SolveResult.
-    """
-
-    weights: np.ndarray
-    indices: np.ndarray
-    errors: np.ndarray
-    objective: np.ndarray
-    reached: np.ndarray
-    rbf_weights: np.ndarray
-    rbf_errors: np.ndarray
-    iterations: np.ndarray
-    evaluations: np.ndarray
-    time_s: float
-    method: str
-    warm_started: np.ndarray  # (T,) bool
-    cover_hints: tuple = field(default=(), repr=False, compare=False)  # (T,) CoverHint
-
-    def _hints(self, i):
-        return [h.value[i] for h in self.cover_hints]
-
-    @property
-    def outside_cover(self):
-        """(T,) bool, see SolveResult (worked out when first read, as there)."""
-        return np.array(self._hints(0), dtype=bool)
-
-    @property
-    def cover_distances(self):
-        """(T, n_constraints)."""
-        return np.array(self._hints(1)).reshape(len(self), -1)
-
-    @property
-    def cover_distance(self):
-        """(T,) the largest cover distance per target (0 when reached)."""
-        return np.max(self.cover_distances, axis=-1)
-
-    @property
-    def y_up_suspected(self):
-        """(T,) bool."""
-        return np.array(self._hints(2), dtype=bool)
-
-    @property
-    def hints(self):
-        """(T,) str."""
-        return tuple(self._hints(3))
-
-    def __len__(self):
-        return len(self.weights)
-
-    def result(self, i):
-        return SolveResult(self.weights[i], self.indices[i], self.errors[i], float(self.objective[i]),
-                           bool(self.reached[i]), self.rbf_weights[i], self.rbf_errors[i],
-                           int(self.iterations[i]), int(self.evaluations[i]), self.time_s / len(self),
-                           self.method, bool(self.warm_started[i]), self.cover_hints[i])
 
 
 def _positive(name, value):
@@ -583,7 +316,10 @@ class InverseBlender:
         """Solve one target: the flat target vector (or one target per constraint).
 
         warm_start: a previous SolveResult (or (indices, weights)); used as the start when it
-        is better than the RBF start on this target (interactive re-solving).
+        is better than the RBF start on this target (interactive re-solving). A reached
+        result of this blender whose examples are chosen again is *continued*: its blended
+        poses give this target's residuals and Jacobian without blending anything, so LM
+        steps from it at once (a target following a moving Empty costs one or two blends).
         exclude: example indices (cluster order) this solve may not use.
         method / method_options: this solve's optimizer and its keyword arguments (default:
         the blender's own).
@@ -593,11 +329,11 @@ class InverseBlender:
         mask = None if exclude is None else self._exclusion([exclude], 1)
         method, options = self._method(method, method_options)
         if method == "lm":
-            batch = self._solve_one_lm(targets, warm_start, options, mask)
+            result = self._solve_one_lm(targets, warm_start, options, mask)
         else:
-            batch = self._solve(targets, None if warm_start is None else [warm_start], method, options, mask)
-        batch.time_s = time.perf_counter() - t0
-        return batch.result(0)
+            result = self._solve(targets, None if warm_start is None else [warm_start], method, options, mask).result(0)
+        result.time_s = time.perf_counter() - t0
+        return result
 
     def solve_batch(self, targets, warm_starts=None, method=None, exclude=None, method_options=None):
         """Solve many targets (n, target_size) at once, vectorised across targets.
@@ -628,6 +364,14 @@ class InverseBlender:
         return method, {}
 
     def _solve(self, targets, warm_starts, method, options, exclude=None):
+        if method == "lm" and warm_starts is not None and any(
+                getattr(getattr(w, "continuation", None), "blender", None) is self for w in warm_starts):
+            # Continued warm starts (see `solve`) cost a blend or two each: one by one, as
+            # `solve` takes them.
+            return BatchResult.of([
+                self._solve_one_lm(targets[t:t + 1], warm_starts[t], options,
+                                   None if exclude is None else exclude[t:t + 1])
+                for t in range(len(targets))], method)
         indices, tf = self.nearest(targets, exclude)
         rbf_w = self._rbf_start(indices, tf)
         problem = _Problem(self, indices, targets)
@@ -661,17 +405,29 @@ class InverseBlender:
         return self._improved_result(problem, targets, indices, rbf_w, rbf_r, out, method, use_warm)
 
     def _solve_one_lm(self, targets, warm_start, options, exclude=None):
-        """`_solve` for one target (1, D) and LM, without the batch machinery.
+        """`_solve` for one target (1, D) and LM, without the batch machinery: a SolveResult.
 
         The same steps and floats; with a warm start, the RBF and warm candidates and the
         first LM evaluation of one of them are one batch (rows [RBF, warm, LM rows]: two
         rows and then k + 1, laid out as `_solve`'s two separate batches, so that BLAS
-        rounds every row as there), and LM goes on from it when that start won.
+        rounds every row as there), and LM goes on from it when that start won. A continued
+        warm start (see `solve`) needs no evaluation before LM, and the RBF start is worked
+        out only when read or when the target is missed.
         """
         indices, tf = self.nearest(targets, exclude)
-        rbf_w = self._rbf_start(indices, tf)
         problem = _Problem(self, indices, targets)
         lm = {"max_iterations": self.max_iterations, **options}
+        step = lm.get("step", FD_STEP)
+        continued = self._continued(warm_start, indices[0], problem.targets, step)
+        if continued is not None:
+            start_w, start_rows, start_world = continued
+            out = levenberg_marquardt_one(problem, start_w, start_rows=start_rows, start_state=start_world,
+                                          start_evaluations=0, measure_curvature=True,
+                                          first_curvature=warm_start.continuation.predicted_curvature(targets[0]),
+                                          **lm)
+            return self._one_result(problem, targets, indices, RbfStart(self, problem, indices, tf), out, True, step,
+                                    warm_start.continuation)
+        rbf_w = self._rbf_start(indices, tf)
         warm = None if warm_start is None else self._warm_weights(indices, (warm_start,))[0]
         if warm is not None and not np.isnan(warm[0]):
             # Which start wins is known only after this batch; a target moving smoothly
@@ -679,18 +435,67 @@ class InverseBlender:
             # rows come with it, and only a wrong guess costs LM its own first evaluation.
             guess_warm = getattr(warm_start, "warm_started", True)
             guess = warm if guess_warm else rbf_w[0]
-            rows = np.concatenate((rbf_w, warm[None], jacobian_rows(guess, lm.get("step", FD_STEP))))
-            r_all = problem.residuals(rows[None])[0]
-            rbf_r = r_all[:1]
+            rows = np.concatenate((rbf_w, warm[None], jacobian_rows(guess, step)))
+            r_all, world = problem.evaluate(rows[None])
+            r_all = r_all[0]
+            rbf_r = r_all[0]
             f_both = (r_all[:2] ** 2).sum(axis=-1)
             use_warm = bool(f_both[1] < f_both[0])
-            out = levenberg_marquardt_one(problem, warm if use_warm else rbf_w[0],
-                                          start_rows=r_all[2:] if use_warm == guess_warm else None, **lm)
+            if use_warm == guess_warm:
+                out = levenberg_marquardt_one(problem, warm if use_warm else rbf_w[0], start_rows=r_all[2:],
+                                              start_state={e: v[:, 2:] for e, v in world.items()}, **lm)
+            else:
+                out = levenberg_marquardt_one(problem, warm if use_warm else rbf_w[0], **lm)
         else:
             use_warm = False
             out = levenberg_marquardt_one(problem, rbf_w[0], **lm)
-            rbf_r = out.start_residuals
-        return self._improved_result(problem, targets, indices, rbf_w, rbf_r, out, "lm", np.array([use_warm]))
+            rbf_r = out.start_residuals[0]
+        rbf = RbfStart(self, problem, indices, tf, rbf_w[0], rbf_r)
+        return self._one_result(problem, targets, indices, rbf, out, use_warm, step)
+
+    def _continued(self, warm_start, indices, target, step):
+        """(weights (k,), residuals (k+1, m), world) to continue LM from `warm_start` for one
+        target (1, 1, D) over the chosen `indices` (k,), or None: only a reached SolveResult
+        of this blender over the same examples (in any order) and LM step continues."""
+        cont = getattr(warm_start, "continuation", None)
+        if cont is None or cont.blender is not self or cont.step != step or cont.indices.shape != indices.shape:
+            return None
+        weights, world = cont.weights, cont.world
+        chosen, before = indices.tolist(), cont.indices.tolist()
+        if chosen != before:
+            where = {j: i for i, j in enumerate(before)}
+            order = [where.get(j) for j in chosen]
+            if None in order:
+                return None
+            order = np.array(order)
+            weights = weights[order]
+            rows = np.concatenate(([0], order + 1))  # row 1 + j raises weight j
+            world = {e: v[:, rows] for e, v in world.items()}
+        return weights, self.constraints.residuals(world, target, self.scales)[0], world
+
+    def _one_result(self, problem, targets, indices, rbf, out, warm_started, step, continued=None):
+        """`_improved_result` + `_result` for one target: a SolveResult, continuable when
+        reached (`continued`: the continuation this solve went on from)."""
+        w, r = out.weights, out.residuals
+        iterations, evaluations = out.iterations, out.evaluations
+        if not problem.satisfied(r[0]):
+            if self.restart:
+                w, r, iterations, evaluations = self._restart(problem, w, r, iterations, evaluations)
+            missed = not problem.satisfied(r[0])
+            if missed and float(r[0] @ r[0]) > float(rbf.residuals @ rbf.residuals):  # never worse than RBF
+                w, r = rbf.weights[None], rbf.residuals[None]
+        errors = problem.errors(r[0])
+        reached = bool((errors <= self.tolerance).all())
+        continuation = None
+        if reached and getattr(out, "state", None) is not None and w is out.weights:
+            if continued is None:
+                continuation = Continuation(self, indices[0], w[0], out.state, step, targets[0])
+            else:
+                continuation = Continuation(self, indices[0], w[0], out.state, step, targets[0],
+                                             targets[0] - continued.target, out.first_curvature)
+        return SolveResult(w[0], indices[0], errors, float((r[0] ** 2).sum()), reached, int(iterations[0]),
+                           int(evaluations[0]), 0.0, "lm", bool(warm_started),
+                           CoverHint(self.cover, targets[0], errors, reached, self.tolerance), rbf, continuation)
 
     def _improved_result(self, problem, targets, indices, rbf_w, rbf_r, out, method, warm_started):
         """An optimizer's outcome, restarted (LM) and never worse than the RBF start, as a result."""
@@ -699,10 +504,11 @@ class InverseBlender:
         if self.restart and method == "lm":
             outcome_w, outcome_r, iterations, evaluations = self._restart(
                 problem, outcome_w, outcome_r, iterations, evaluations)
-        # Never worse than the RBF start (non-monotone optimizers included).
+        # A missed target is never worse than its RBF start (non-monotone optimizers, and
+        # continued warm starts, which do not compare with it first).
         f_out = (outcome_r ** 2).sum(axis=-1)
         f_rbf = (rbf_r ** 2).sum(axis=-1)
-        worse = f_out > f_rbf
+        worse = (f_out > f_rbf) & ~problem.satisfied(outcome_r)
         if worse.any():
             outcome_w = np.where(worse[:, None], rbf_w, outcome_w)
             outcome_r = np.where(worse[:, None], rbf_r, outcome_r)
@@ -843,6 +649,9 @@ class _SubProblem:
 
     def residuals(self, weights, rows=None):
         return self.problem.residuals(weights, self.rows if rows is None else self.rows[rows])
+
+    def evaluate(self, weights, rows=None):
+        return self.problem.evaluate(weights, self.rows if rows is None else self.rows[rows])
 
     def satisfied(self, residuals):
         return self.problem.satisfied(residuals)

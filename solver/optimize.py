@@ -9,6 +9,9 @@ the k chosen examples with normalised weights w / sum(w). They all take a `probl
         the targets `rows` (all T targets when None);
     problem.satisfied(residuals) -> (...) bool
         every constraint within the tolerance (the optimizers stop there);
+    problem.evaluate(weights) -> (residuals, state)
+        (one-target LM) the residuals of B weight vectors (1, B, k) and the problem's own
+        state of them (the blended world vectors), handed back with the final weights;
 
 and start weights (T, k) on the simplex (w >= 0, sum w = 1). They return an
 `OptimizeOutcome` with the final weights, residuals, iterations and objective evaluations
@@ -215,88 +218,135 @@ def jacobian_rows(w, step=FD_STEP):
     return (w + offsets) * scales
 
 
-def levenberg_marquardt_one(problem, w, max_iterations=40, step=FD_STEP, damping=1e-3, start_rows=None):
+def levenberg_marquardt_one(problem, w, max_iterations=40, step=FD_STEP, damping=1e-3, start_rows=None,
+                            start_state=None, start_evaluations=None, first_curvature=None, measure_curvature=False):
     """The same algorithm as `levenberg_marquardt` for one target, without the target axis.
 
     A solve is a handful of iterations on 8 weights, so the per-call overhead of numpy is
-    what costs; this path keeps the operation count per iteration low. start_rows: the
-    residuals (k+1, m) of `jacobian_rows(w, step)` when the caller evaluated them already
-    (with other rows, in one batch); they are not evaluated again.
+    what costs; this path keeps the operation count per iteration low (all weights free and
+    the step keeping them positive, the common case, is one small solve). Evaluations go
+    through `problem.evaluate(rows) -> (residuals, state)`, and the outcome's `state` is the
+    problem's state of the final weights' rows (what a later solve continues from).
+    start_rows: the residuals (k+1, m) of `jacobian_rows(w, step)` when the caller has them
+    (evaluated with other rows in one batch, or from a previous solve's state), with their
+    `start_state`; they are not evaluated again. start_evaluations: what they cost (default
+    k + 1, one evaluation of the rows).
+
+    first_curvature: a prediction (m,) of what the linear model misses on the first step
+    (its second-order term, r(w + d) - r(w) - J d), which that step then solves for as
+    well; a prediction that does not pay (the step is not kept) is dropped and the plain
+    step taken. The outcome's `first_curvature` is that term measured on the first kept
+    step when `measure_curvature` (else, or when no step was taken, None), for predicting
+    the next solve's.
     """
     k = w.shape[0]
-    _, _, eye = _perturbation(k, step)
+    offsets, scales, eye = _perturbation(k, step)
     kkt = np.zeros((k + 1, k + 1))
     kkt[k, :k] = 1.0
+    kkt[:k, k] = 1.0
     rhs = np.zeros(k + 1)
-
-    def jacobian(r_all):
-        r0 = r_all[0]
-        return r0, (r_all[1:] - r0) / step  # residual (m,), Jacobian transposed (k, m)
+    inner = kkt[:k, :k]
+    diagonal = kkt.reshape(-1)[:k * (k + 2):k + 2]  # a view of the KKT block's diagonal
+    damping_floor = 1e-9 / k
 
     def evaluate(weights):
-        return jacobian(problem.residuals(jacobian_rows(weights, step)[None])[0])
+        residuals, state = problem.evaluate(((weights + offsets) * scales)[None])  # `jacobian_rows`
+        r_all = residuals[0]
+        r0 = r_all[0]
+        return r0, (r_all[1:] - r0) / step, state  # residual (m,), Jacobian transposed (k, m)
 
-    r, jt = evaluate(w) if start_rows is None else jacobian(start_rows)
+    if start_rows is None:
+        r, jt, state = evaluate(w)
+        evaluations = k + 1
+    else:
+        r, jt, state = start_rows[0], (start_rows[1:] - start_rows[0]) / step, start_state
+        evaluations = k + 1 if start_evaluations is None else start_evaluations
     start_r = r[None].copy()
     f = float(r @ r)
     lam = damping
     iterations = 0
-    evaluations = k + 1
-    if problem.satisfied(r):
-        out = OptimizeOutcome(w[None], r[None], np.array([0]), np.array([evaluations]))
-        out.start_residuals = start_r
-        return out
-    for _ in range(max_iterations):
-        iterations += 1
-        grad = jt @ r
-        hess = jt @ jt.T
-        free = w > 0.0
-        nu = np.dot(grad, free) / np.count_nonzero(free)
-        free |= (grad - nu) < -1e-12 * (1.0 + np.abs(grad).max())
-        diag = hess.diagonal()
-        damped = hess.copy()
-        damped.flat[::k + 1] += lam * (diag + 1e-9 / k * diag.sum() + 1e-30)  # = hess + (...) * eye
-        # The linearised subproblem on the simplex, by a small active set that costs no
-        # evaluations: a weight the step would drive below zero is pinned at zero
-        # (d_j = -w_j) and the KKT system solved again.
-        first = None
-        for _pass in range(k):
-            kkt[:k, :k] = np.where(free[:, None], damped, eye)
-            kkt[:k, k] = free
-            rhs[:k] = np.where(free, -grad, -w)
-            d = solve_small(kkt, rhs)[:k]
-            if first is None:
-                first = d
-            negative = free & (w + d < 0.0)
-            if not negative.any():
-                break
-            free &= ~negative
-        predicted = -2.0 * float(grad @ d) - float(d @ hess @ d)
-        if predicted <= STATIONARY * f + 1e-300 and d is not first:
-            # Pinning made the model step useless: fall back to the first step, cut where
-            # its first weight reaches zero (a descent step of the model, always).
-            d = _cut_at_zero(w, first)
+    predicted_curvature, measured_curvature = first_curvature, None
+    if not problem.satisfied(r):
+        while iterations < max_iterations:
+            iterations += 1
+            model_r = r if predicted_curvature is None else r + predicted_curvature
+            grad = jt @ model_r
+            hess = jt @ jt.T
+            free = w > 0.0
+            if not free.all():
+                nu = np.dot(grad, free) / np.count_nonzero(free)
+                free |= (grad - nu) < -1e-12 * (1.0 + np.abs(grad).max())
+            d, first = _simplex_step(hess, grad, w, free, lam, damping_floor, kkt, rhs, inner, diagonal, eye)
+            f_model = f if predicted_curvature is None else float(model_r @ model_r)
             predicted = -2.0 * float(grad @ d) - float(d @ hess @ d)
-        if predicted <= STATIONARY * f + 1e-300:
-            break  # stationary: the closest blend of an unreachable target
-        trial = _snap(w + d)
-        trial /= trial.sum()
-        rt, jtt = evaluate(trial)
-        evaluations += k + 1
-        ft = float(rt @ rt)
-        if ft < f:
-            stalling = f - ft < STALL * f
-            w, r, jt, f = trial, rt, jtt, ft
-            lam = max(lam * 0.2, 1e-12)
-            if stalling or problem.satisfied(r):
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e8:
-                break
+            if predicted <= STATIONARY * f_model + 1e-300 and d is not first:
+                # Pinning made the model step useless: fall back to the first step, cut where
+                # its first weight reaches zero (a descent step of the model, always).
+                d = _cut_at_zero(w, first)
+                predicted = -2.0 * float(grad @ d) - float(d @ hess @ d)
+            if predicted <= STATIONARY * f_model + 1e-300:
+                if predicted_curvature is not None:
+                    predicted_curvature = None  # the prediction cancelled the step: go plain
+                    iterations -= 1
+                    continue
+                break  # stationary: the closest blend of an unreachable target
+            trial = _snap(w + d)
+            trial /= trial.sum()
+            rt, jtt, state_t = evaluate(trial)
+            evaluations += k + 1
+            ft = float(rt @ rt)
+            if ft < f:
+                if measured_curvature is None and measure_curvature:
+                    measured_curvature = rt - r - (trial - w) @ jt
+                stalling = f - ft < STALL * f
+                w, r, jt, f, state = trial, rt, jtt, ft, state_t
+                lam = max(lam * 0.2, 1e-12)
+                predicted_curvature = None
+                if stalling or problem.satisfied(r):
+                    break
+            elif predicted_curvature is not None:
+                predicted_curvature = None  # the predicted step did not pay: the plain one
+            else:
+                lam *= 10.0
+                if lam > 1e8:
+                    break
     out = OptimizeOutcome(w[None], r[None], np.array([iterations]), np.array([evaluations]))
     out.start_residuals = start_r
+    out.state = state
+    out.first_curvature = measured_curvature
     return out
+
+
+def _simplex_step(hess, grad, w, free, lam, damping_floor, kkt, rhs, inner, diagonal, eye):
+    """The damped Gauss-Newton step d (k,) on the simplex (sum d = 0), and the first step
+    tried. The linearised subproblem is solved by a small active set that costs no
+    evaluations: a weight the step would drive below zero is pinned at zero (d_j = -w_j,
+    its row of the system replaced by the identity's) and the KKT system solved again.
+    kkt (k+1, k+1) and rhs (k+1,) are scratch arrays whose last row and column hold the
+    sum constraint on entry and on return; inner and diagonal are views of kkt."""
+    k = w.shape[0]
+    hess_diagonal = hess.diagonal()
+    damping = lam * (hess_diagonal + damping_floor * hess_diagonal.sum() + 1e-30)
+    first = None
+    for _pass in range(k):
+        inner[:] = hess
+        diagonal += damping  # = hess + (...) * eye
+        if free.all():
+            rhs[:k] = -grad
+        else:
+            pinned = ~free
+            inner[pinned] = eye[pinned]
+            kkt[:k, k] = free
+            rhs[:k] = np.where(free, -grad, -w)
+        d = solve_small(kkt, rhs)[:k]
+        if first is None:
+            first = d
+        negative = free & (w + d < 0.0)
+        if not negative.any():
+            break
+        free = free & ~negative
+    kkt[:k, k] = 1.0
+    return d, first
 
 
 # -- per-target optimizers --------------------------------------------------------------

@@ -205,6 +205,76 @@ def test_one_target_solves_equal_the_batch_path_cold_and_warm(cluster):
                  blender.solve_batch([path[0]], warm_starts=[outside]).result(0))
 
 
+def _glide(cluster, steps):
+    """Targets gliding from example to example: the hand of their blends (points the
+    cluster reaches)."""
+    return [hand_position(cluster, [a, a + 1], [1.0 - t + 1e-9, t + 1e-9])[0]
+            for a in range(cluster.n_examples - 1) for t in np.linspace(0.0, 1.0, steps, endpoint=False)]
+
+
+def _continued(result, k):
+    # A continued solve blends nothing before its first LM step: its evaluations are whole
+    # LM iterations (k + 1 poses each); any other solve evaluates its start first.
+    return result.warm_started and result.evaluations == (k + 1) * result.iterations
+
+
+def test_a_moving_target_is_continued_from_its_previous_solve(cluster):
+    k = 8
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=k)
+    previous, continued, reordered, evaluations, cold_evaluations = None, 0, 0, 0, 0
+    for target in _glide(cluster, 6):
+        result = blender.solve(target, warm_start=previous)
+        cold = blender.solve(target)
+        assert result.reached
+        # The reported error is the blend's own distance to the target.
+        p, _ = hand_position(cluster, result.indices, result.weights)
+        assert np.linalg.norm(p - target) == pytest.approx(result.error, abs=1e-12)
+        # The RBF start is the cold solve's, although a continued solve never needed it.
+        assert np.array_equal(result.rbf_weights, cold.rbf_weights) if np.array_equal(
+            result.indices, cold.indices) else True
+        if previous is not None and _continued(result, k):
+            continued += 1
+            evaluations += result.evaluations
+            cold_evaluations += cold.evaluations
+            same_set = set(previous.indices.tolist()) == set(result.indices.tolist())
+            reordered += same_set and previous.indices.tolist() != result.indices.tolist()
+        previous = result
+    # Nearly every step continues -- also when the nearest examples come back in another
+    # order -- with fewer blends than cold solves.
+    assert continued >= 35 and reordered >= 1
+    assert evaluations < cold_evaluations
+
+
+def test_a_continued_solve_that_misses_is_never_worse_than_rbf_and_is_not_continued(cluster):
+    k = 8
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=k)
+    path = _glide(cluster, 4)[:6]
+    previous = None
+    for target in path:
+        previous = blender.solve(target, warm_start=previous)
+    assert previous.reached
+    # A big jump on the same way (the curvature prediction scaled far beyond what it saw)
+    # and then out of reach: the first still reaches, the second is the closest blend.
+    ahead = path[-1] + 5.0 * (path[-1] - path[-2])
+    jump = blender.solve(ahead, warm_start=previous)
+    assert jump.error <= max(blender.solve(ahead).error, blender.tolerance) + 1e-9
+    far = blender.solve(ahead + np.array([2.0, -2.0, 1.0]), warm_start=jump)
+    assert not far.reached and far.error <= far.rbf_errors[0] + 1e-12
+    after = blender.solve(path[-1], warm_start=far)
+    assert after.reached and not _continued(after, k)
+
+
+def test_a_warm_start_from_another_blender_is_not_continued(cluster):
+    k = 8
+    blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=k)
+    target = _glide(cluster, 4)[9]
+    first = blender.solve(target)
+    sub = blender.subset(range(cluster.n_examples))  # the same examples, another blender
+    again = sub.solve(target + 0.002, warm_start=first)
+    assert again.reached and not _continued(again, k)
+    assert _continued(blender.solve(target + 0.002, warm_start=first), k)
+
+
 def test_batch_equals_singles(cluster):
     blender = solver.InverseBlender(cluster, solver.PositionConstraint("hand.R"), k=8)
     rng = np.random.default_rng(7)
