@@ -105,13 +105,7 @@ class ChainBlend:
             blocks += [s[1] for s in segments]
         self.n_segments = offset_count
         self.layout = layout
-        # Per effector: (name, first segment, count, end vectors, offsets * is_point per
-        # segment (3, n), is_point, chain starts at joint 0) -- what world() loops over.
-        self._plan = [
-            (e, lay["first"], lay["count"], lay["end"],
-             [o[:, None] * self.is_point[e] for o in lay["offsets"]], self.is_point[e], lay["root"])
-            for e, lay in layout.items()]
-        # The same chains as homogeneous transforms, for `world`: segment s as the 4x4
+        # The chains as homogeneous transforms, for `world`: segment s as the 4x4
         # [[R_s, R_s o_{s+1}], [0, 1]] (o_{s+1} the next segment's offset, zero after an
         # effector's last), so that a chain is one matrix product per segment. Every entry
         # is linear in the 16 products q_a q_b of the segment's blended quaternion; the
@@ -126,12 +120,15 @@ class ChainBlend:
         homogeneous[:, :, :3, 3] = np.einsum("prc,sc->spr", rotation, next_offsets)
         homogeneous[:, :, 3, 3] = _QUAD[:, 9]
         self._homogeneous = homogeneous.reshape(offset_count, 16, 16)  # (S, 16, 16)
-        # Per effector: (name, first segment, count, end vectors with their homogeneous
-        # coordinate (4, n_e), the first segment's offset * is_point (3, n_e), is_point,
-        # chain starts at joint 0).
-        self._chains = [
-            (e, first, count, np.vstack((end, h[None])), lifted[0] if count else None, h, has_root)
-            for e, first, count, end, lifted, h, has_root in self._plan]
+        # Per effector, what world() loops over: (name, first segment, count, end vectors
+        # with their homogeneous coordinate (4, n_e), the first segment's offset * is_point
+        # (3, n_e), is_point, chain starts at joint 0).
+        self._chains = []
+        for e, lay in layout.items():
+            h = self.is_point[e]
+            first_offset = lay["offsets"][0][:, None] * h if lay["count"] else None
+            self._chains.append((e, lay["first"], lay["count"], np.vstack((lay["end"], h[None])), first_offset, h,
+                                 lay["root"]))
         if blocks:
             self.local_flat = np.stack(blocks, axis=1).reshape(n, -1)  # (N, S*4)
         else:
